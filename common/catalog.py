@@ -15,12 +15,13 @@ front toward -y, metres).
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from common.paths import catalog_dir
 
 if TYPE_CHECKING:
     import trimesh
@@ -79,11 +80,7 @@ def symmetry_yaws(symmetry: str, n_continuous: int = 36) -> np.ndarray:
 
 def default_catalog_dir() -> Path:
     """``$RECOMPOSE_CATALOG`` if set, else ``$RECOMPOSE_CACHE/catalog``, else ``~/.cache/recompose/catalog``."""
-    if os.environ.get("RECOMPOSE_CATALOG"):
-        return Path(os.environ["RECOMPOSE_CATALOG"]).expanduser()
-    if os.environ.get("RECOMPOSE_CACHE"):
-        return Path(os.environ["RECOMPOSE_CACHE"]).expanduser() / "catalog"
-    return Path.home() / ".cache" / "recompose" / "catalog"
+    return catalog_dir()
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import yaml
 import zenoh
 
 from common.config import load_deployment
-from services.cli import app
-from services.registry import EXPERTS, SERVICES
+from services.app.cli import app
+from services.app.registry import EXPERTS, SERVICES
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())

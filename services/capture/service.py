@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +21,7 @@ from common import keys
 from common.config import from_dict, service_config
 from common.logs import event
 from common.messages import NavGoal, NavStatus, Odometry, RGBDFrame, RobotPose, ViewDone
+from common.paths import state_dir
 from common.runtime import Service
 from services.capture.backends import BACKENDS, CaptureBackend, CapturedFrame, SimBackendConfig
 
@@ -41,14 +40,6 @@ class CaptureConfig:
     """Where pose/odometry are checkpointed (None: $RECOMPOSE_CACHE/state or ~/.cache/recompose/state)."""
     sim: SimBackendConfig = field(default_factory=SimBackendConfig)
     """Configuration of the sim backend."""
-
-
-def state_dir(configured: str | None) -> Path:
-    """Checkpoint root shared by per-robot services."""
-    if configured:
-        return Path(configured)
-    cache = os.environ.get("RECOMPOSE_CACHE")
-    return (Path(cache) if cache else Path.home() / ".cache" / "recompose") / "state"
 
 
 def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> list[np.ndarray]:

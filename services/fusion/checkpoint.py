@@ -22,6 +22,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from common.paths import state_dir
+
 FORMAT = 1
 """Layout version of checkpoint files; other versions are ignored on restore."""
 
@@ -29,10 +31,7 @@ FORMAT = 1
 def checkpoint_root(directory: str = "") -> Path:
     """The directory per-robot checkpoints live under: ``directory`` when given, else
     ``$RECOMPOSE_CACHE/state``, else ``~/.cache/recompose/state`` (the root capture uses too)."""
-    if directory:
-        return Path(directory).expanduser()
-    cache = os.environ.get("RECOMPOSE_CACHE")
-    return (Path(cache).expanduser() if cache else Path.home() / ".cache" / "recompose") / "state"
+    return state_dir(directory)
 
 
 def _file_name(name: str) -> str:

@@ -22,9 +22,9 @@ import numpy as np
 from common.messages import Layout
 from common.rpc_messages import GraphObject, ObjectScan, PoseResult
 from services.perception.classical_pose import ClassicalPoseConfig, classical_pose, occupancy_descriptor
-from services.perception.pose_infer import PLAIN_CHAMFER_WEIGHTS, SHIPPED_POSE_WEIGHTS, LearnedPose
+from services.perception.pose.infer import PLAIN_CHAMFER_WEIGHTS, SHIPPED_POSE_WEIGHTS, LearnedPose
 from services.perception.relate_classical import ClassicalRelate, RelateResult
-from services.perception.rgcn_infer import SHIPPED_RGCN_WEIGHTS, RGCNRelation
+from services.perception.rgcn.infer import SHIPPED_RGCN_WEIGHTS, RGCNRelation
 
 if TYPE_CHECKING:
     from services.perception.worker import PerceptionConfig
@@ -98,7 +98,7 @@ class ClassicalRelation:
 class OccupancyFeatured:
     """A pose estimator whose shape feature is the occupancy descriptor of the cloud in its own box.
 
-    The shipped RGCN was trained on these descriptors (:mod:`services.perception.rgcn_data`), not
+    The shipped RGCN was trained on these descriptors (:mod:`services.perception.rgcn.training.data`), not
     on the pose network's global feature f, so the learned presets serve the descriptor in the
     network's box as the feature that ``relate`` consumes.
     """

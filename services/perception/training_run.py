@@ -11,7 +11,6 @@ checkpoint resumes only a run of the same network and loss.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -19,11 +18,6 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import torch
-
-
-def default_data_root() -> Path:
-    """``$RECOMPOSE_DATA`` if set, else ``~/.cache/recompose/datasets``."""
-    return Path(os.environ.get("RECOMPOSE_DATA", Path.home() / ".cache" / "recompose" / "datasets")).expanduser()
 
 
 @dataclass

@@ -6,7 +6,7 @@ import pytest
 
 from common.config import TransportConfig
 from common.transport import open_session
-from services.launcher import EmbeddedRouter
+from services.app.launcher import EmbeddedRouter
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from common.config import DeploymentConfig, TransportConfig
 from common.rpc import NoWorkers, RemoteError, WorkerPool
 from common.rpc_messages import Probe, ProbeReply, RetrieveReply
 from common.transport import open_session
-from services.launcher import ServiceSpec, Stack
+from services.app.launcher import ServiceSpec, Stack
 
 
 def _support_path():

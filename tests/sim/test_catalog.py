@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from common.catalog import CATEGORIES, INDEX_FILE, Catalog, symmetry_yaws
 from common.geometry import yaw_matrix
-from services.cli.catalog import catalog_app
+from services.app.cli.catalog import catalog_app
 from sim.catalog import build_catalog, catalog_hash, catalog_parameters, ensure_catalog
 from sim.catalog.build import held_out_variants
 from sim.catalog.families import FAMILIES
@@ -169,7 +169,7 @@ def test_cli_build_and_list_json(tmp_path):
     root = tmp_path / "cli"
     result = CliRunner().invoke(catalog_app, ["build", "--root", str(root), "--variants", "2"])
     assert result.exit_code == 0, result.output
-    listing = subprocess.run([sys.executable, "-m", "services.cli", "catalog", "list", "--root", str(root), "--json"],
+    listing = subprocess.run([sys.executable, "-m", "services.app.cli", "catalog", "list", "--root", str(root), "--json"],
                              capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[2])
     document = json.loads(listing.stdout)
     assert set(document) == {"models", "categories", "hash", "root"}

@@ -12,8 +12,8 @@ from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import NavGoal, NavStatus, RGBDFrame, RobotPose, ViewDone
 from common.transport import Bus, Publisher, open_session
+from services.app.launcher import ServiceSpec, Stack
 from services.capture.service import resample_path
-from services.launcher import ServiceSpec, Stack
 
 
 def test_resample_path_splits_by_distance():

@@ -11,8 +11,8 @@ from common.codec import decode, encode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, SceneState
 from common.transport import Bus, Publisher, open_session
+from services.app.launcher import ServiceSpec, Stack
 from services.fusion.scene import SceneFusion
-from services.launcher import ServiceSpec, Stack
 
 
 def _receive(bus: Bus, route: str, msg_type, accept, timeout_s: float = 30.0):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from common.geometry import yaw_matrix
-from services.perception.pose_input import PoseInputConfig
-from services.perception.pose_net import PoseNetConfig
-from services.perception.scene_graph import Room, room_from_layout
+from services.perception.pose.input import PoseInputConfig
+from services.perception.pose.net import PoseNetConfig
+from services.perception.rgcn.scene_graph import Room, room_from_layout
 
 BoxScan = Callable[..., tuple[np.ndarray, np.ndarray]]
 SquareRoom = Callable[..., Room]

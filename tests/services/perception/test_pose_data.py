@@ -1,4 +1,4 @@
-"""Training samples (services/perception/pose_data.py): preparation, symmetry tables, augmentation."""
+"""Training samples (services/perception/pose/training/data.py): preparation, symmetry tables, augmentation."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ import pytest
 from common.catalog import SYMMETRIES
 from common.geometry import matrix_to_quat, yaw_to_quat
 from common.obb import OBB
-from services.perception.pose_data import (
+from services.perception.pose.input import PoseInputConfig, footprint_yaw, normalise_scan
+from services.perception.pose.training.data import (
     COMPLETE_POINTS,
     augment,
     batch_tensors,
     prepare_shard,
     symmetry_table,
 )
-from services.perception.pose_input import PoseInputConfig, footprint_yaw, normalise_scan
 
 
 def synthetic_shard(box_scan, yaws=(0.3, 2.0), symmetry=("none", "c2")) -> dict[str, np.ndarray]:

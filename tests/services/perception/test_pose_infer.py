@@ -1,4 +1,4 @@
-"""Serving the pose network (services/perception/pose_infer.py) and its presets."""
+"""Serving the pose network (services/perception/pose/infer.py) and its presets."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ import torch
 from common.geometry import yaw_matrix
 from common.obb import OBB
 from common.rpc_messages import ObjectScan, PoseRequest
-from services.perception import pose_infer, presets
+from services.perception import presets
 from services.perception.classical_pose import occupancy_descriptor
-from services.perception.pose_infer import LearnedPose, obb_from_prediction, read_weights, save_weights
-from services.perception.pose_input import NormalisedScan
-from services.perception.pose_net import PoseNet
+from services.perception.pose import infer as pose_infer
+from services.perception.pose.infer import LearnedPose, obb_from_prediction, read_weights, save_weights
+from services.perception.pose.input import NormalisedScan
+from services.perception.pose.net import PoseNet
 from services.perception.worker import PerceptionConfig, PerceptionWorker
 
 

@@ -1,4 +1,4 @@
-"""Network inputs (services/perception/pose_input.py): nested FPS order and normalisation."""
+"""Network inputs (services/perception/pose/input.py): nested FPS order and normalisation."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import open3d as o3d
 import pytest
 
 from common.geometry import yaw_matrix
-from services.perception.pose_input import PoseInputConfig, footprint_yaw, nested_fps_order, normalise_scan
+from services.perception.pose.input import PoseInputConfig, footprint_yaw, nested_fps_order, normalise_scan
 
 
 def fps_set(points: np.ndarray, count: int) -> set[tuple[float, ...]]:

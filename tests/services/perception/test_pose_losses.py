@@ -1,4 +1,4 @@
-"""Losses of Eq. 1 (services/perception/pose_losses.py) against hand-computed values."""
+"""Losses of Eq. 1 (services/perception/pose/training/losses.py) against hand-computed values."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from services.perception.pose_losses import (
+from services.perception.pose.net import PoseNetOutput
+from services.perception.pose.training.losses import (
     PoseLossConfig,
     PoseTargets,
     aabb_iou,
@@ -19,7 +20,6 @@ from services.perception.pose_losses import (
     symmetric_targets,
     weighted_chamfer_loss,
 )
-from services.perception.pose_net import PoseNetOutput
 
 
 def yaw(angle: float) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""The pose network (services/perception/pose_net.py): 6D rotations, kNN helpers, forward pass."""
+"""The pose network (services/perception/pose/net.py): 6D rotations, kNN helpers, forward pass."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from services.perception.pose_net import (
+from services.perception.pose.net import (
     PoseNet,
     PoseNetConfig,
     gather_rows,

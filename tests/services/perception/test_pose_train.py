@@ -1,4 +1,4 @@
-"""Training the pose network (services/perception/pose_train.py) on synthetic box scans."""
+"""Training the pose network (services/perception/pose/training/train.py) on synthetic box scans."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import torch
 
 from common.catalog import CATEGORIES, SYMMETRIES
 from common.geometry import yaw_to_quat
-from services.perception.pose_data import PreparedPoses, augment, prepare_shard
-from services.perception.pose_infer import read_weights
-from services.perception.pose_model_card import CARD_FILE
-from services.perception.pose_net import PoseNet
-from services.perception.pose_train import PoseTrainConfig, TrainingRun, train_pose, train_step
+from services.perception.pose.infer import read_weights
+from services.perception.pose.net import PoseNet
+from services.perception.pose.training.data import PreparedPoses, augment, prepare_shard
+from services.perception.pose.training.model_card import CARD_FILE
+from services.perception.pose.training.train import PoseTrainConfig, TrainingRun, train_pose, train_step
 from services.perception.training_run import OptimiserConfig
 from sim.datasets.shards import build_sharded
 

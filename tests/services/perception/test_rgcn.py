@@ -8,11 +8,16 @@ import numpy as np
 import pytest
 
 from common.geometry import yaw_matrix
-from services.perception.scene_graph import SceneGraphConfig, build_scene_graph, collate, room_from_layout
+from services.perception.rgcn.scene_graph import (
+    SceneGraphConfig,
+    build_scene_graph,
+    collate,
+    room_from_layout,
+)
 
 torch = pytest.importorskip("torch")
 
-from services.perception.rgcn import RGCN, RGCNConfig, parameter_count, refine_boxes  # noqa: E402
+from services.perception.rgcn.net import RGCN, RGCNConfig, parameter_count, refine_boxes  # noqa: E402
 
 GRAPH = SceneGraphConfig(feature_dim=16)
 FLOOR = np.array([[0, 0], [6, 0], [6, 5], [3, 5], [3, 7], [0, 7]], float)

@@ -13,14 +13,14 @@ from sim.datasets.shards import build_sharded
 
 pytest.importorskip("torch")
 
-from services.perception.rgcn_data import (  # noqa: E402
+from services.perception.rgcn.scene_graph import SceneGraphConfig  # noqa: E402
+from services.perception.rgcn.training.data import (  # noqa: E402
     SampleConfig,
     held_out_sample,
     load_scene_records,
     training_sample,
 )
-from services.perception.rgcn_losses import SceneLossConfig  # noqa: E402
-from services.perception.scene_graph import SceneGraphConfig  # noqa: E402
+from services.perception.rgcn.training.losses import SceneLossConfig  # noqa: E402
 
 GRAPH, LOSS = SceneGraphConfig(), SceneLossConfig()
 ROOM = np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float)

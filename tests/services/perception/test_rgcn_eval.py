@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.geometry import yaw_matrix
-from services.perception.rgcn_eval import (
+from services.perception.rgcn.training.evaluate import (
     RoomBoxes,
     RoomTruth,
     correlation_error,

@@ -9,12 +9,11 @@ from common.messages import Layout, Wall
 from common.obb import OBB
 from common.rpc_messages import GraphObject, RelateRequest
 from services.perception.relate_classical import ClassicalRelate, RelateClassicalConfig
-from services.perception.scene_graph import SceneGraphConfig
+from services.perception.rgcn.scene_graph import SceneGraphConfig
 
 torch = pytest.importorskip("torch")
 
-from services.perception.rgcn import RGCN, RGCNConfig  # noqa: E402
-from services.perception.rgcn_infer import (  # noqa: E402
+from services.perception.rgcn.infer import (  # noqa: E402
     SHIPPED_RGCN_WEIGHTS,
     FeatureMismatch,
     RGCNRelation,
@@ -23,6 +22,7 @@ from services.perception.rgcn_infer import (  # noqa: E402
     load_rgcn,
     save_rgcn,
 )
+from services.perception.rgcn.net import RGCN, RGCNConfig  # noqa: E402
 
 SQUARE = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], float)
 ROOM = Layout(floor=SQUARE, walls=[Wall(p0=SQUARE[i], p1=SQUARE[(i + 1) % 4], height=2.5) for i in range(4)])

@@ -8,12 +8,17 @@ import numpy as np
 import pytest
 
 from common.geometry import yaw_matrix
-from services.perception.scene_graph import SceneGraphConfig, build_scene_graph, collate
+from services.perception.rgcn.scene_graph import SceneGraphConfig, build_scene_graph, collate
 
 torch = pytest.importorskip("torch")
 
-from services.perception.rgcn import RGCNOutput  # noqa: E402
-from services.perception.rgcn_losses import SceneLossConfig, graph_loss_terms, scene_loss, scene_targets  # noqa: E402
+from services.perception.rgcn.net import RGCNOutput  # noqa: E402
+from services.perception.rgcn.training.losses import (  # noqa: E402
+    SceneLossConfig,
+    graph_loss_terms,
+    scene_loss,
+    scene_targets,
+)
 
 GRAPH = SceneGraphConfig(feature_dim=4)
 LOSS = SceneLossConfig()

@@ -10,10 +10,11 @@ from common.geometry import yaw_to_quat
 
 torch = pytest.importorskip("torch")
 
-from services.perception.rgcn import RGCNConfig  # noqa: E402
-from services.perception.rgcn_data import SceneRecord, held_out_sample  # noqa: E402
-from services.perception.rgcn_eval import refinement_figures  # noqa: E402
-from services.perception.rgcn_train import (  # noqa: E402
+from services.perception.rgcn.net import RGCNConfig  # noqa: E402
+from services.perception.rgcn.scene_graph import SceneGraphConfig  # noqa: E402
+from services.perception.rgcn.training.data import SceneRecord, held_out_sample  # noqa: E402
+from services.perception.rgcn.training.evaluate import refinement_figures  # noqa: E402
+from services.perception.rgcn.training.train import (  # noqa: E402
     RGCNTrainConfig,
     SampleBank,
     TrainingRun,
@@ -23,7 +24,6 @@ from services.perception.rgcn_train import (  # noqa: E402
     room_truth,
     train_step,
 )
-from services.perception.scene_graph import SceneGraphConfig  # noqa: E402
 from services.perception.training_run import OptimiserConfig  # noqa: E402
 
 ROOM = np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float)

@@ -7,7 +7,7 @@ import pytest
 
 from common.catalog import CATEGORIES
 from common.geometry import yaw_matrix
-from services.perception.scene_graph import (
+from services.perception.rgcn.scene_graph import (
     EDGE_DIM,
     FLOOR_DIM,
     WALL_DIM,

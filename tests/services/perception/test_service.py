@@ -12,7 +12,7 @@ from common.messages import Layout, Wall
 from common.rpc import RemoteError, WorkerPool
 from common.rpc_messages import GraphObject, ObjectScan, PoseReply, PoseRequest, RelateReply, RelateRequest
 from common.transport import open_session
-from services.launcher import ServiceSpec, Stack
+from services.app.launcher import ServiceSpec, Stack
 
 SQUARE = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], float)
 ROOM = Layout(floor=SQUARE, walls=[Wall(p0=SQUARE[i], p1=SQUARE[(i + 1) % 4], height=2.5) for i in range(4)])

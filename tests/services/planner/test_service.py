@@ -10,7 +10,7 @@ from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import NavGoal, Recomposition, ScanDone
 from common.transport import Bus, open_session
-from services.launcher import ServiceSpec, Stack
+from services.app.launcher import ServiceSpec, Stack
 
 SUPPORT = str(Path(__file__).resolve().parents[2] / "support")
 TOPICS = {keys.NAV_GOAL: NavGoal, keys.RECOMPOSITION: Recomposition, keys.SCAN_DONE: ScanDone}

@@ -25,7 +25,7 @@ from common.messages import (
 )
 from common.obb import OBB
 from common.transport import Publisher, open_session
-from services.launcher import ServiceSpec, Stack
+from services.app.launcher import ServiceSpec, Stack
 from services.recorder.recording import recorded_messages
 
 

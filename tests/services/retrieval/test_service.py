@@ -9,7 +9,7 @@ from common.config import DeploymentConfig, TransportConfig
 from common.rpc import RemoteError, WorkerPool
 from common.rpc_messages import ObjectScan, RetrievalQuery, RetrieveReply, RetrieveRequest
 from common.transport import open_session
-from services.launcher import ServiceSpec, Stack
+from services.app.launcher import ServiceSpec, Stack
 
 
 def test_workers_answer_over_zenoh(tiny_catalog, tiny_bank, complete_scans, tmp_path):

@@ -1,0 +1,248 @@
+"""``recompose eval``: the benchmark over many rooms, in paper-style tables (paper §6, DESIGN §5).
+
+Scans run one at a time (so compute times are not inflated by each other), each through the
+same runner as ``recompose demo``, into ``OUT/scans/<method>/seed-<n>/``; a scan whose
+``report.json`` exists is not run again, so an interrupted evaluation resumes where it stopped.
+Table 3 (recomposition ablations) is computed without rescanning, by replaying the final
+SceneState recorded in each ``ours`` scan through each perception/retrieval preset
+(:mod:`services.app.rescore`). The tables are mean ± std over rooms; plots show accuracy versus
+the number of views (from each scan's per-iteration recompositions) and path length per method.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.app.scan import DemoConfig, run_demo
+
+log = logging.getLogger(__name__)
+
+ONLINE = ("ours", "classical", "coverage", "frontier")
+"""Table 2: online methods (paper §6.4)."""
+RECOMPOSITION_ABLATIONS = ("no-layout", "no-pose-weight", "no-opt", "no-geo")
+"""Table 3: recomposition ablations, replayed on the ``ours`` scans (paper §6.5)."""
+NBV_ABLATIONS = ("no-object-points", "no-relation-points", "explicit-relations")
+"""Table 4: NBV ablations, real scans (paper §6.5)."""
+
+TABLE2 = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE")
+TABLE3 = ("CA", "PA", "TE", "RE", "SE", "GE")
+TABLE4 = ("DC", "TC", "NBV", "CA", "PA", "PE", "GE")
+LOWER_IS_BETTER = {"DC", "TC", "NBV", "SC", "PE", "TE", "RE", "SE", "GE"}
+
+
+@dataclass
+class EvalConfig:
+    """One evaluation run."""
+
+    seeds: list[int]
+    """Room seeds (test-split rooms)."""
+    methods: list[str] = field(default_factory=lambda: [*ONLINE, *NBV_ABLATIONS])
+    """Methods scanned (Tables 2 and 4)."""
+    out: Path = Path("out/eval")
+    max_views: int = 40
+    renderer: str = "raycast"
+    """Simulator renderer; the pipeline never looks at colour, so the faster raycast is the default."""
+    replay: bool = True
+    """Compute Table 3 by replaying the ``ours`` scans."""
+    catalog: Path | None = None
+    timeout_s: float = 1800.0
+    """Per scan."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"`` -> 0..9, ``"1,4,7"`` -> [1, 4, 7], or a mix (``"0-2,9"``)."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        low, _, high = part.partition("-")
+        try:
+            seeds.extend(range(int(low), int(high) + 1) if high else [int(low)])
+        except ValueError as exc:
+            raise ValueError(f"seeds: expected e.g. 0-9 or 1,4,7, got {text!r}") from exc
+    if not seeds:
+        raise ValueError(f"seeds: no seed in {text!r}")
+    return sorted(set(seeds))
+
+
+def scan_dir(out: Path, method: str, seed: int) -> Path:
+    return Path(out) / "scans" / method / f"seed-{seed}"
+
+
+def run_scans(config: EvalConfig, on_scan: Callable[[str, int, dict | None], None] | None = None) -> None:
+    """Run every (method, seed) scan that has no report yet, one at a time."""
+    for method in config.methods:
+        for seed in config.seeds:
+            directory = scan_dir(config.out, method, seed)
+            if (directory / "report.json").exists():
+                continue
+            demo = DemoConfig(out=directory, seed=seed, method=method, max_views=config.max_views,
+                              renderer=config.renderer, catalog=config.catalog, timeout_s=config.timeout_s)
+            try:
+                report = run_demo(demo)
+                (directory / "failure.txt").unlink(missing_ok=True)
+            except Exception:
+                directory.mkdir(parents=True, exist_ok=True)
+                (directory / "failure.txt").write_text(traceback.format_exc())
+                log.exception("scan %s seed %d failed", method, seed)
+                report = None
+            if on_scan:
+                on_scan(method, seed, report)
+
+
+def _reports(out: Path, method: str, seeds: list[int], kind: str = "scans") -> list[dict[str, Any]]:
+    reports = []
+    for seed in seeds:
+        path = (scan_dir(out, method, seed) / "report.json" if kind == "scans"
+                else Path(out) / "replay" / method / f"seed-{seed}.json")
+        if path.exists():
+            reports.append(json.loads(path.read_text()))
+    return reports
+
+
+def summarise(reports: list[dict[str, Any]], columns: tuple[str, ...]) -> dict[str, Any]:
+    """Mean and std of each column over the rooms that have it."""
+    summary: dict[str, Any] = {"rooms": len(reports)}
+    for column in columns:
+        values = [r[column] for r in reports if isinstance(r.get(column), (int, float))]
+        summary[column] = ({"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values)}
+                           if values else None)
+    return summary
+
+
+def aggregate(config: EvalConfig) -> dict[str, Any]:
+    """``results.json``: the three tables, per method, over the configured seeds."""
+    scanned = set(config.methods)
+    tables = {
+        "table2_online": {m: summarise(_reports(config.out, m, config.seeds), TABLE2)
+                          for m in ONLINE if m in scanned},
+        "table3_recomposition_ablations": {m: summarise(_reports(config.out, m, config.seeds, "replay"), TABLE3)
+                                           for m in ("ours", *RECOMPOSITION_ABLATIONS)
+                                           if (Path(config.out) / "replay" / m).exists()},
+        "table4_nbv_ablations": {m: summarise(_reports(config.out, m, config.seeds), TABLE4)
+                                 for m in (*NBV_ABLATIONS, "ours") if m in scanned},
+    }
+    failures = sorted(str(p.parent.relative_to(config.out)) for p in Path(config.out).glob("scans/*/*/failure.txt"))
+    return {"seeds": config.seeds, "max_views": config.max_views, "renderer": config.renderer,
+            "failures": failures, **tables}
+
+
+def _cell(stat: dict[str, Any] | None, column: str) -> str:
+    if not stat:
+        return "–"
+    digits = 1 if column in ("DC", "NBV") else 3
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def markdown_table(title: str, rows: dict[str, dict[str, Any]], columns: tuple[str, ...]) -> str:
+    """One paper-style table (arrows say which way is better)."""
+    arrows = [f"{c} {'↓' if c in LOWER_IS_BETTER else '↑'}" for c in columns]
+    lines = [f"### {title}", "", "| method | rooms | " + " | ".join(arrows) + " |",
+             "|---|---|" + "---|" * len(columns)]
+    for method, summary in rows.items():
+        lines.append(f"| {method} | {summary['rooms']} | "
+                     + " | ".join(_cell(summary.get(c), c) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_markdown(results: dict[str, Any], path: Path) -> None:
+    seeds = results["seeds"]
+    span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ",".join(map(str, seeds))
+    text = [f"# recompose evaluation: {len(seeds)} rooms (seeds {span}), max {results['max_views']} views\n",
+            "Mean ± std over rooms. DC metres, TC minutes, SC GB (peak summed PSS of all services).\n",
+            markdown_table("Table 2 — online methods", results["table2_online"], TABLE2),
+            markdown_table("Table 3 — recomposition ablations (replayed on the ours scans)",
+                           results["table3_recomposition_ablations"], TABLE3),
+            markdown_table("Table 4 — NBV ablations", results["table4_nbv_ablations"], TABLE4)]
+    if results["failures"]:
+        text.append("Failed scans (see failure.txt in each): " + ", ".join(results["failures"]) + "\n")
+    path.write_text("\n".join(text))
+
+
+def accuracy_curves(config: EvalConfig, metric: str = "PA") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per method: view counts and mean ``metric`` of the recomposition after that many views."""
+    from common.scene_spec import SceneSpec
+    from sim.catalog import open_catalog
+    from sim.metrics import RecompositionScorer
+    from sim.model_geometry import ModelGeometry
+
+    geometry = ModelGeometry(open_catalog(config.catalog))
+    curves = {}
+    for method in config.methods:
+        per_view: dict[int, list[float]] = {}
+        for seed in config.seeds:
+            directory = scan_dir(config.out, method, seed)
+            history = directory / "recompositions.jsonl"
+            if not (directory / "report.json").exists() or not history.exists():
+                continue
+            scorer = RecompositionScorer(SceneSpec.load(directory / "scene_spec.json"), geometry)
+            for line in history.read_text().splitlines():
+                entry = json.loads(line)
+                value = scorer.score(entry).figures.get(metric)
+                if value is not None:
+                    per_view.setdefault(int(entry["iteration"]) + 1, []).append(value)
+        if per_view:
+            views = np.array(sorted(per_view))
+            curves[method] = (views, np.array([np.mean(per_view[v]) for v in views]))
+    return curves
+
+
+def write_plots(config: EvalConfig, results: dict[str, Any]) -> list[Path]:
+    """``pa_vs_views.png`` and ``path_length.png`` in the output directory."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    curves = accuracy_curves(config)
+    if curves:
+        figure, axes = plt.subplots(figsize=(6, 4))
+        for method, (views, values) in curves.items():
+            axes.plot(views, values, marker=".", label=method)
+        axes.set(xlabel="views", ylabel="PA", title="Pose accuracy versus views", ylim=(0, 1))
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8)
+        figure.tight_layout()
+        written.append(Path(config.out) / "pa_vs_views.png")
+        figure.savefig(written[-1], dpi=120)
+        plt.close(figure)
+    rows = {**results["table2_online"], **results["table4_nbv_ablations"]}
+    rows = {m: s for m, s in rows.items() if s.get("DC")}
+    if rows:
+        figure, axes = plt.subplots(figsize=(6, 4))
+        names = list(rows)
+        axes.bar(names, [rows[m]["DC"]["mean"] for m in names], yerr=[rows[m]["DC"]["std"] for m in names],
+                 color="tab:blue", alpha=0.8, capsize=3)
+        axes.set(ylabel="path length DC (m)", title="Path length per method")
+        axes.tick_params(axis="x", rotation=30)
+        figure.tight_layout()
+        written.append(Path(config.out) / "path_length.png")
+        figure.savefig(written[-1], dpi=120)
+        plt.close(figure)
+    return written
+
+
+def evaluate(config: EvalConfig, on_scan: Callable[[str, int, dict | None], None] | None = None) -> dict[str, Any]:
+    """Scan, replay, aggregate, write results.json, results.md and the plots."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    run_scans(config, on_scan)
+    if config.replay and "ours" in config.methods:
+        from services.app.rescore import replay_ablations
+
+        replay_ablations(out, config.seeds, ("ours", *RECOMPOSITION_ABLATIONS), config.catalog)
+    results = aggregate(config)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    write_markdown(results, out / "results.md")
+    write_plots(config, results)
+    return results

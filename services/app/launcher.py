@@ -1,0 +1,237 @@
+"""The launcher: an embedded Zenoh router plus every service as its own process (DESIGN §4).
+
+``recompose demo`` and tests use it to bring a whole stack up on one machine: it opens a
+router session inside this process on a free loopback port (or where asked), writes the
+deployment config for the children, starts each service with ``recompose run``, waits for
+their liveliness tokens (failing fast, with the service's log tail, if one dies or never comes
+up), restarts a service that dies later (configurable), and on exit stops everything — SIGTERM,
+then SIGKILL after a grace period — leaving no process behind (children also get
+PR_SET_PDEATHSIG, so they die with the launcher even if it is killed).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import zenoh
+
+from common import keys
+from common.config import DeploymentConfig, TransportConfig, to_dict
+from common.transport import alive_now, open_session
+from services.app.registry import service_class
+
+log = logging.getLogger(__name__)
+
+
+class StackError(RuntimeError):
+    """A service failed to start or the stack could not be brought up."""
+
+
+@dataclass
+class ServiceSpec:
+    """One service process of a stack."""
+
+    name: str
+    """Registered service name (or a ``module:Class`` target)."""
+    instance: str | None = None
+    """Instance / worker id (experts default to ``w<index>``)."""
+    env: dict[str, str] = field(default_factory=dict)
+    """Extra environment variables for this process."""
+
+    @property
+    def label(self) -> str:
+        """How the stack names this process: the service name, plus the instance if any."""
+        name = service_class(self.name).name
+        return f"{name}-{self.instance}" if self.instance else name
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class EmbeddedRouter:
+    """A Zenoh session in router mode inside this process."""
+
+    def __init__(self, listen: list[str] | None = None):
+        self.listen = listen or [f"tcp/127.0.0.1:{free_port()}"]
+        self.session: zenoh.Session = open_session(TransportConfig(mode="router", connect=[],
+                                                                   listen=self.listen))
+
+    @property
+    def endpoint(self) -> str:
+        """The endpoint clients connect to (0.0.0.0 listeners are reached on loopback)."""
+        return self.listen[0].replace("0.0.0.0", "127.0.0.1")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+class Stack:
+    """Start, watch and stop the service processes of one deployment."""
+
+    def __init__(self, deployment: DeploymentConfig, services: list[ServiceSpec], *,
+                 listen: list[str] | None = None, restart: bool = True, max_restarts: int = 3,
+                 start_timeout_s: float = 90.0, log_dir: Path | None = None,
+                 extra_env: dict[str, str] | None = None,
+                 on_router: Callable[[EmbeddedRouter], None] | None = None):
+        self.deployment = deployment
+        self.specs = list(services)
+        self.listen, self.restart, self.max_restarts = listen, restart, max_restarts
+        self.start_timeout_s = start_timeout_s
+        self._tmp = tempfile.TemporaryDirectory(prefix="recompose-stack-")
+        self.log_dir = Path(log_dir) if log_dir else Path(self._tmp.name)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.extra_env = extra_env or {}
+        self.on_router = on_router
+        """Called once the router is up, before any service starts (to watch from the first message)."""
+        self.router: EmbeddedRouter | None = None
+        self.processes: dict[str, subprocess.Popen] = {}
+        self.restarts: dict[str, int] = {}
+        self.failures: list[str] = []
+        self._stopping = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self._config_path = Path(self._tmp.name) / "deployment.json"
+
+    # ------------------------------------------------------------ start
+
+    def start(self) -> Stack:
+        """Bring up the router and every service; raise StackError if one fails to come up."""
+        for spec in self.specs:
+            service_class(spec.name)  # fail before spawning anything if a name is wrong
+        self.router = EmbeddedRouter(self.listen)
+        if self.on_router is not None:
+            self.on_router(self.router)
+        transport = replace(self.deployment.transport, mode="client", connect=[self.router.endpoint],
+                            listen=[])
+        self.deployment = replace(self.deployment, transport=transport)
+        self._config_path.write_text(json.dumps(to_dict(self.deployment)))
+        try:
+            for index, spec in enumerate(self.specs):
+                if spec.instance is None and not service_class(spec.name).per_robot:
+                    spec.instance = f"w{index}"
+                self._spawn(spec)
+            self._wait_until_alive()
+        except BaseException:
+            self.stop()
+            raise
+        self._monitor = threading.Thread(target=self._watch, name="stack-monitor", daemon=True)
+        self._monitor.start()
+        return self
+
+    def _command(self, spec: ServiceSpec) -> list[str]:
+        command = [sys.executable, "-m", "services.app.cli", "run", spec.name, "--config", str(self._config_path)]
+        return command + (["--instance", spec.instance] if spec.instance else [])
+
+    def _spawn(self, spec: ServiceSpec) -> None:
+        env = {**os.environ, **self.extra_env, **spec.env}
+        mode = "ab" if spec.label in self.processes else "wb"  # a restart appends to its first run's log
+        log_file = open(self.log_dir / f"{spec.label}.log", mode)  # noqa: SIM115 - owned by the child
+        process = subprocess.Popen(self._command(spec), env=env, stdout=log_file, stderr=subprocess.STDOUT,
+                                   stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        log_file.close()
+        self.processes[spec.label] = process
+
+    def alive_key(self, spec: ServiceSpec) -> str:
+        """The liveliness token that says ``spec`` is up."""
+        if service_class(spec.name).per_robot:
+            return keys.robot_alive(self.deployment.robot, service_class(spec.name).name)
+        return keys.worker_alive(service_class(spec.name).name, spec.instance)
+
+    def _wait_until_alive(self) -> None:
+        deadline = time.monotonic() + self.start_timeout_s
+        waiting = {spec.label: self.alive_key(spec) for spec in self.specs}
+        while waiting:
+            for label in list(waiting):
+                code = self.processes[label].poll()
+                if code is not None:
+                    raise StackError(f"{label} exited with code {code} while starting:\n{self.log_tail(label)}")
+                if alive_now(self.router.session, waiting[label], timeout_s=0.3):
+                    del waiting[label]
+            if time.monotonic() > deadline:
+                names = ", ".join(sorted(waiting))
+                raise StackError(f"not alive after {self.start_timeout_s:.0f} s: {names}\n"
+                                 + "\n".join(self.log_tail(n) for n in sorted(waiting)))
+            if waiting:
+                time.sleep(0.1)
+
+    def log_tail(self, label: str, lines: int = 30) -> str:
+        """The last lines a service wrote (for error messages)."""
+        path = self.log_dir / f"{label}.log"
+        text = path.read_text(errors="replace") if path.exists() else ""
+        return f"--- {label} log ---\n" + "\n".join(text.splitlines()[-lines:])
+
+    # ------------------------------------------------------------ watch
+
+    def _watch(self) -> None:
+        while not self._stopping.wait(0.2):
+            for spec in self.specs:
+                process = self.processes.get(spec.label)
+                if process is None or process.poll() is None or self._stopping.is_set():
+                    continue
+                count = self.restarts.get(spec.label, 0)
+                if self.restart and count < self.max_restarts:
+                    self.restarts[spec.label] = count + 1
+                    log.warning("%s exited with %s; restart %d/%d", spec.label, process.returncode,
+                                count + 1, self.max_restarts)
+                    self._spawn(spec)
+                elif spec.label not in self.failures:
+                    self.failures.append(spec.label)
+                    log.error("%s exited with %s and is not restarted", spec.label, process.returncode)
+
+    def pids(self) -> dict[str, int]:
+        """Process id of each running service."""
+        return {label: p.pid for label, p in self.processes.items() if p.poll() is None}
+
+    # ------------------------------------------------------------ stop
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Stop every service (SIGTERM, then SIGKILL after ``grace_s``) and the router."""
+        self._stopping.set()
+        if self._monitor is not None:
+            self._monitor.join(timeout=2)
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for label, process in self.processes.items():
+            try:
+                process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s ignored SIGTERM; killing it", label)
+                process.kill()
+                process.wait()
+        if self.router is not None:
+            self.router.close()
+            self.router = None
+
+    def __enter__(self) -> Stack:
+        return self.start()
+
+    def close(self) -> None:
+        """Stop everything and remove the stack's temporary files."""
+        self.stop()
+        self._tmp.cleanup()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()

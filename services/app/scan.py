@@ -1,0 +1,175 @@
+"""``recompose demo``: one full distributed scan of a simulated room on this machine (DESIGN §4–5).
+
+The runner is the only code that holds the ground truth. It builds (or loads) the room, starts
+the router and every service as its own process through the launcher, watches the scan until
+ScanDone with a live progress line, waits for the recorder's outputs, stops everything, and
+scores the recomposition against the room with the metrics of ``sim.metrics`` into
+``report.json``. A service that fails to start is a clear error and a non-zero exit, not a hang.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from common.config import DeploymentConfig, TransportConfig
+from common.scene_spec import SceneSpec
+from services.app.launcher import ServiceSpec, Stack, StackError
+from services.app.monitor import ScanMonitor, ScanProgress
+
+log = logging.getLogger(__name__)
+
+STACK = ("capture", "fusion", "perception", "retrieval", "planner", "recorder")
+"""The services of a scan, in start order (the same set docker-compose.yml runs)."""
+OUTPUTS = ("recomposition.json", "scene.glb", "topdown.png", "recording.mcap")
+"""What the recorder writes into the output directory."""
+
+
+@dataclass
+class DemoConfig:
+    """One demo scan."""
+
+    out: Path = Path("out/demo")
+    """Output directory."""
+    seed: int = 0
+    """Room seed (and sensor-noise seed)."""
+    scene: Path | None = None
+    """A SceneSpec to scan instead of a generated room."""
+    method: str = "ours"
+    """Scanning/recomposition method (DESIGN §5)."""
+    max_views: int = 40
+    """View budget."""
+    listen: str | None = None
+    """Endpoint the embedded router listens on (default: a free loopback port)."""
+    catalog: Path | None = None
+    """Catalog root (default: the cache dir; built when missing)."""
+    renderer: str = "pybullet"
+    """Simulator renderer (pybullet lit RGB, or raycast: faster)."""
+    timeout_s: float = 1800.0
+    """Give up on a scan after this long."""
+    workers: dict[str, int] = field(default_factory=lambda: {"perception": 1, "retrieval": 1})
+    """Expert worker processes per pool."""
+    services: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Extra per-service config, merged over what the runner sets."""
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    merged = dict(base)
+    for key, value in extra.items():
+        merged[key] = _merge(merged.get(key, {}), value) if isinstance(value, dict) else value
+    return merged
+
+
+def prepare_room(config: DemoConfig, out: Path):
+    """The catalog and the room to scan; the room's SceneSpec is saved beside the outputs."""
+    from sim.catalog import open_catalog
+    from sim.rooms import generate_room
+
+    catalog = open_catalog(config.catalog)
+    spec = SceneSpec.load(config.scene) if config.scene else generate_room(config.seed, catalog, split="test")
+    spec_path = out / "scene_spec.json"
+    spec.save(spec_path)
+    return catalog, spec, spec_path
+
+
+def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out: Path) -> DeploymentConfig:
+    """The deployment config every service of this scan reads."""
+    from services.planner.methods import METHODS
+
+    if config.method not in METHODS:
+        raise ValueError(f"unknown method {config.method!r}; known: {', '.join(METHODS)}")
+    method = METHODS[config.method]
+    scan = f"{config.method}-{config.seed}-{int(time.time() * 1000)}"
+    services = {
+        "capture": {"checkpoint_dir": str(out / "state"),
+                    "sim": {"scene": str(spec_path), "seed": config.seed, "catalog": str(catalog_root),
+                            "renderer": config.renderer}},
+        "fusion": {"dense": bool(method.dense_fusion), "checkpoint_dir": str(out / "state")},
+        "retrieval": {"catalog_dir": str(catalog_root)},
+        "planner": {"method": config.method, "max_views": config.max_views, "catalog": str(catalog_root)},
+        "recorder": {"out_dir": str(out), "catalog": str(catalog_root)},
+    }
+    return DeploymentConfig(robot="robot0", scan=scan, services=_merge(services, config.services),
+                            transport=TransportConfig())
+
+
+def _service_specs(config: DemoConfig) -> list[ServiceSpec]:
+    specs = []
+    for name in STACK:
+        count = config.workers.get(name, 1)
+        specs.extend(ServiceSpec(name, instance=f"w{i}") if name in config.workers else ServiceSpec(name)
+                     for i in range(count))
+    return specs
+
+
+def _wait_for_outputs(out: Path, since: float, stack: Stack, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready = [(out / name).exists() and (out / name).stat().st_mtime >= since for name in OUTPUTS[:3]]
+        if all(ready):
+            return
+        time.sleep(0.2)
+    raise StackError(f"the recorder did not write {', '.join(OUTPUTS[:3])} into {out}\n"
+                     + stack.log_tail("recorder"))
+
+
+def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: float) -> dict[str, Any]:
+    """report.json: the paper's metrics (DESIGN §7) for this scan."""
+    from sim.metrics import recomposition_metrics, scanning_figures
+    from sim.model_geometry import ModelGeometry
+
+    recomposition = json.loads((out / "recomposition.json").read_text())
+    metrics = recomposition_metrics(spec, recomposition, ModelGeometry(catalog))
+    next_best_views = max(0, len(progress.goals) - 1)  # goal 0 captures in place; it is no NBV
+    scanning = scanning_figures(progress.meters, progress.motion_s, progress.compute_s, next_best_views)
+    return {**scanning, "SC": progress.peak_pss_bytes / 1e9, **metrics.figures, "wall_s": wall_s,
+            "views": len(progress.views), "compute_s": progress.compute_s, "motion_s": progress.motion_s,
+            "done_reason": progress.done.reason if progress.done else "",
+            "trajectory": [[v.pose.x, v.pose.y, v.pose.yaw] for v in progress.views],
+            "peak_rss_mb": {k: v / 2**20 for k, v in sorted(progress.peak_rss_bytes.items())}}
+
+
+def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None) -> dict[str, Any]:
+    """Run one scan end to end; returns the report (also written to ``out/report.json``)."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    catalog, spec, spec_path = prepare_room(config, out)
+    deployment = deployment_for(config, catalog.root, spec_path, out)
+    started = time.monotonic()
+    since = time.time()
+    monitors: list[ScanMonitor] = []
+    stack = Stack(deployment, _service_specs(config), listen=[config.listen] if config.listen else None,
+                  restart=True, log_dir=out / "logs",
+                  on_router=lambda router: monitors.append(
+                      ScanMonitor(router.endpoint, deployment.robot, deployment.scan)))
+    try:
+        stack.start()
+        monitor = monitors[0]
+        monitor.set_pids(stack.pids())
+        deadline = started + config.timeout_s
+        while not monitor.poll(0.2):
+            monitor.set_pids(stack.pids())
+            if on_progress:
+                on_progress(monitor.progress)
+            if stack.failures:
+                raise StackError(f"{', '.join(stack.failures)} died during the scan\n"
+                                 + "\n".join(stack.log_tail(f) for f in stack.failures))
+            if time.monotonic() > deadline:
+                raise StackError(f"the scan did not finish within {config.timeout_s:.0f} s")
+        if on_progress:
+            on_progress(monitor.progress)
+        _wait_for_outputs(out, since, stack)
+    finally:
+        for monitor in monitors:
+            monitor.close()
+        stack.close()
+    wall_s = time.monotonic() - started
+    report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
+              **score(spec, catalog, out, monitor.progress, wall_s)}
+    (out / "report.json").write_text(json.dumps(report, indent=1))
+    return report

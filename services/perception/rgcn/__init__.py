@@ -1,0 +1,1 @@
+"""The relation network (RGCN): the scene graph it reads, the network, and inference in the worker."""

@@ -1,0 +1,81 @@
+"""``recompose eval``: seeds, the tables from per-scan reports, resuming, and the Table 3 replay."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from services.app.evaluation import (
+    EvalConfig,
+    aggregate,
+    evaluate,
+    markdown_table,
+    parse_seeds,
+    scan_dir,
+    summarise,
+)
+
+
+def test_seeds_parse_ranges_lists_and_mixes():
+    assert parse_seeds("0-3") == [0, 1, 2, 3]
+    assert parse_seeds("7,1,4") == [1, 4, 7]
+    assert parse_seeds("0-2, 9,2") == [0, 1, 2, 9]
+    for bad in ("", "a-b", "1,x", ","):
+        with pytest.raises(ValueError, match="seed"):
+            parse_seeds(bad)
+
+
+def test_summary_is_mean_and_population_std_over_rooms_that_have_the_column():
+    reports = [{"PA": 0.5, "DC": 10.0}, {"PA": 1.0, "DC": None}, {"PA": 0.0}]
+    summary = summarise(reports, ("PA", "DC", "GE"))
+    assert summary["rooms"] == 3
+    assert summary["PA"] == pytest.approx({"mean": 0.5, "std": (1 / 6) ** 0.5, "n": 3})
+    assert summary["DC"] == {"mean": 10.0, "std": 0.0, "n": 1}
+    assert summary["GE"] is None
+
+
+def _report(out, method, seed, **figures):
+    directory = scan_dir(out, method, seed)
+    directory.mkdir(parents=True)
+    (directory / "report.json").write_text(json.dumps(figures))
+
+
+def test_tables_come_from_the_reports_of_the_configured_seeds(tmp_path):
+    _report(tmp_path, "ours", 0, PA=0.5, DC=10.0, NBV=4)
+    _report(tmp_path, "ours", 1, PA=1.0, DC=20.0, NBV=6)
+    _report(tmp_path, "ours", 2, PA=0.0, DC=99.0, NBV=9)  # not a configured seed
+    _report(tmp_path, "coverage", 0, PA=0.25, DC=30.0)
+    (scan_dir(tmp_path, "coverage", 1)).mkdir(parents=True)
+    (scan_dir(tmp_path, "coverage", 1) / "failure.txt").write_text("Traceback ...")
+    results = aggregate(EvalConfig(seeds=[0, 1], methods=["ours", "coverage"], out=tmp_path))
+
+    ours = results["table2_online"]["ours"]
+    assert ours["rooms"] == 2 and ours["PA"]["mean"] == 0.75 and ours["DC"]["mean"] == 15.0
+    assert results["table2_online"]["coverage"]["rooms"] == 1
+    assert results["table4_nbv_ablations"]["ours"]["NBV"]["mean"] == 5.0
+    assert results["failures"] == ["scans/coverage/seed-1"]
+    assert results["table3_recomposition_ablations"] == {}
+    table = markdown_table("Table 2", results["table2_online"], ("DC", "PA", "GE"))
+    assert "| ours | 2 | 15.0 ± 5.0 | 0.750 ± 0.250 | – |" in table
+    assert "DC ↓" in table and "PA ↑" in table
+
+
+@pytest.mark.slow
+def test_an_evaluation_scans_replays_and_resumes(tiny_catalog, tmp_path):
+    config = EvalConfig(seeds=[5], methods=["ours"], out=tmp_path, max_views=2, catalog=tiny_catalog.root)
+    results = evaluate(config)
+
+    report = scan_dir(tmp_path, "ours", 5) / "report.json"
+    assert results["table2_online"]["ours"]["rooms"] == 1 and not results["failures"]
+    for name in ("results.json", "results.md", "pa_vs_views.png", "path_length.png"):
+        assert (tmp_path / name).is_file(), name
+    replayed = results["table3_recomposition_ablations"]
+    assert replayed["ours"]["rooms"] == 1 and replayed["no-opt"]["rooms"] == 1
+    # the replay of "ours" pushes the final scene state through the same presets as the scan did
+    scanned = json.loads(report.read_text())
+    assert replayed["ours"]["CA"]["mean"] == pytest.approx(scanned["CA"])
+    stamp = report.stat().st_mtime_ns
+    again = evaluate(config)
+    assert report.stat().st_mtime_ns == stamp  # resumed: nothing rescanned
+    assert again["table2_online"] == results["table2_online"]

@@ -1,0 +1,122 @@
+"""The launcher and the service runtime over real processes and Zenoh."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from common import keys
+from common.codec import decode
+from common.config import DeploymentConfig, TransportConfig
+from common.messages import Health, NavGoal, NavStatus, RobotPose
+from common.transport import Bus, Publisher, open_session
+from services.app.launcher import ServiceSpec, Stack, StackError
+
+SUPPORT = str(Path(__file__).resolve().parents[2] / "support")
+ENV = {"PYTHONPATH": SUPPORT}
+
+
+def _descendants() -> set[int]:
+    return {p.pid for p in psutil.Process().children(recursive=True)}
+
+
+def test_two_service_stack_starts_works_and_leaves_nothing_behind():
+    before = _descendants()
+    deployment = DeploymentConfig(robot="r1", scan="s1", health_period_s=0.3)
+    specs = [ServiceSpec("stack_services:GoalEcho"), ServiceSpec("stack_services:PoolWorker", instance="w0")]
+    with Stack(deployment, specs, restart=False, extra_env=ENV) as stack:
+        pids = set(stack.pids().values())
+        assert len(pids) == 2 and pids <= _descendants()
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        bus = Bus(session, "r1", "s1")
+        bus.subscribe(keys.topic("r1", keys.NAV_STATUS), "status")
+        bus.subscribe(keys.health("goalecho", "r1-0"), "health")
+        time.sleep(0.5)
+        goals = Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1")
+        session.put(keys.topic("r1", keys.NAV_GOAL), b"\x93garbage")  # bad input: counted, not fatal
+        Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "old-scan").put(NavGoal(iteration=9))
+        goals.put(NavGoal(iteration=4, target=RobotPose(1.0, 2.0, 0.5)))
+        status, health = None, None
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and (status is None or health is None
+                                              or health.counters.get("received", 0) < 3):
+            delivery = bus.inbox.get(timeout=0.5)
+            if delivery is None:
+                continue
+            if delivery.route == "status":
+                status = decode(delivery.payload, NavStatus)
+            else:
+                health = decode(delivery.payload, Health)
+        bus.close()
+        assert status is not None and status.iteration == 4 and status.state == "reached"
+        assert status.pose == RobotPose(1.0, 2.0, 0.5)
+        assert health.counters["rejected"] == 1 and health.counters["stale"] == 1
+        assert health.counters["received"] == 3 and health.rss_mb > 10
+        assert stack.processes["goalecho"].poll() is None
+    time.sleep(0.2)
+    assert not (pids & {p.pid for p in psutil.process_iter()}), "service processes left behind"
+    assert _descendants() <= before | set()
+
+
+def test_launcher_restarts_a_dead_service():
+    deployment = DeploymentConfig(robot="r1", scan="s1")
+    with Stack(deployment, [ServiceSpec("stack_services:GoalEcho")], restart=True, extra_env=ENV) as stack:
+        first = stack.processes["goalecho"]
+        first.kill()
+        deadline = time.monotonic() + 10
+        while stack.processes["goalecho"] is first and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert stack.restarts.get("goalecho") == 1
+        assert stack.processes["goalecho"].poll() is None
+
+
+def test_a_service_that_cannot_start_fails_clearly():
+    deployment = DeploymentConfig(robot="r1", scan="s1")
+    broken = ServiceSpec("stack_services:GoalEcho", env={"RECOMPOSE__SERVICES": "[1, 2]"})
+    with pytest.raises(StackError, match="exited with code"):
+        Stack(deployment, [broken], restart=False, extra_env=ENV, start_timeout_s=30).start()
+
+
+def test_unknown_service_is_rejected_before_anything_starts():
+    with pytest.raises(ValueError, match="unknown service 'nonsense'"):
+        Stack(DeploymentConfig(), [ServiceSpec("nonsense")]).start()
+
+
+def test_run_command_rejects_a_bad_config(tmp_path):
+    import subprocess
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robot: r1\nfusion_typo: 3\n")
+    result = subprocess.run([sys.executable, "-m", "services.app.cli", "run", "stack_services:GoalEcho",
+                             "--config", str(bad)], capture_output=True, text=True, timeout=60,
+                            env={**__import__("os").environ, **ENV})
+    assert result.returncode != 0 and "unknown keys ['fusion_typo']" in result.stderr
+    np.testing.assert_equal(result.returncode, 2)
+
+
+def test_latest_queryable_and_raw_subscription():
+    deployment = DeploymentConfig(robot="r1", scan="s1")
+    with Stack(deployment, [ServiceSpec("stack_services:Latest")], restart=False, extra_env=ENV) as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        key = keys.topic("r1", keys.NAV_STATUS)
+        replies = list(session.get(key, timeout=5))
+        assert replies and replies[0].err is not None  # nothing seen yet: an error reply, not silence
+        session.put(keys.topic("r1", "sensor/view"), b"anything")
+        time.sleep(0.5)
+        session.put(keys.topic("r1", "nav/goal"), b"anything")
+        deadline = time.monotonic() + 5
+        status = None
+        while time.monotonic() < deadline:
+            replies = [r for r in session.get(key, timeout=5) if r.ok is not None]
+            if replies:
+                status = decode(replies[0].ok.payload.to_bytes(), NavStatus)
+                if status.iteration == 2:
+                    break
+            time.sleep(0.1)
+        session.close()
+        assert status is not None and status.iteration == 2 and status.header.robot == "r1"
