@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 
+from common.extras import missing_extra
 from common.runtime import Service
 
 SERVICES: dict[str, str] = {
@@ -19,6 +20,10 @@ SERVICES: dict[str, str] = {
     "recorder": "services.recorder.service:RecorderService",
 }
 """Service name -> ``module:Class``."""
+
+SERVICE_EXTRAS: dict[str, str] = {"capture": "robot", "fusion": "robot", "perception": "workstation",
+                                  "retrieval": "workstation", "planner": "workstation", "recorder": "workstation"}
+"""The extra each service's machine installs (capture's simulated body also needs ``sim``)."""
 
 EXPERTS = ("perception", "retrieval")
 """Services that run as shared, scalable RPC worker pools."""
@@ -32,6 +37,11 @@ def service_class(target: str) -> type[Service]:
     module_name, class_name = path.split(":", 1)
     try:
         cls = getattr(importlib.import_module(module_name), class_name)
+    except ModuleNotFoundError as exc:
+        explained = missing_extra(exc, f"recompose run {target}")
+        if explained is not None:
+            raise explained from exc
+        raise ValueError(f"cannot load service {target!r} from {path}: {exc}") from exc
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"cannot load service {target!r} from {path}: {exc}") from exc
     if not (isinstance(cls, type) and issubclass(cls, Service)):

@@ -19,16 +19,25 @@ def run(service: Annotated[str, typer.Argument(help="capture, fusion, perception
         ) -> None:
     """Run one service until SIGTERM or Ctrl-C."""
     from common.config import load_deployment
+    from common.extras import missing_extra, require
     from common.logs import setup_logging
-    from services.app.registry import service_class
+    from services.app.registry import SERVICE_EXTRAS, service_class
 
+    if service in SERVICE_EXTRAS:
+        require(SERVICE_EXTRAS[service], f"recompose run {service}")
     try:
         deployment = load_deployment(config)
         cls = service_class(service)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     setup_logging(f"{cls.name}/{instance or '-'}")
-    cls(deployment, instance).run_forever()
+    try:
+        cls(deployment, instance).run_forever()
+    except ModuleNotFoundError as exc:  # e.g. capture's simulated body without the sim extra
+        explained = missing_extra(exc, f"recompose run {service}")
+        if explained is None:
+            raise
+        raise explained from exc
 
 
 def router(config: ConfigOption = None,
