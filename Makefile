@@ -1,6 +1,6 @@
 # recompose — the commands of the README. Every target that runs code depends on `setup`,
 # which prepares a fresh machine: system libraries, a virtual environment, and the exact
-# versions of requirements/all.txt (the lock, with hashes; torch is the CPU build), then the
+# versions of requirements/dev.txt (the lock, with hashes; torch is the CPU build), then the
 # package itself with every extra (`[all,dev]`). `make lock` refreshes the lock.
 
 VENV   ?= .venv
@@ -9,31 +9,32 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 SEED   ?= 0
 
-.PHONY: setup lock demo test test-all bench lint clean
+.PHONY: setup lock demo test test-all bench lint image base-image clean
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml requirements/all.txt deploy/system-packages.sh
+$(STAMP): pyproject.toml requirements/dev.txt deploy/system-packages.sh
 	./deploy/system-packages.sh
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install -qq --require-hashes -r requirements/all.txt
+	$(PY) -m pip install -qq --require-hashes -r requirements/dev.txt
 	$(PY) -m pip install -qq --no-deps -e '.[all,dev]'
 	touch $(STAMP)
 
-# The lock: every extra's exact versions with hashes (requirements/all.txt) and the two machine
-# roles' subsets (robot.txt, workstation.txt, the same versions). Versions already locked stay
-# unless UPGRADE=1; requirements/pins.in holds those kept back on purpose (torch's CPU build).
+# The lock: every extra plus dev, exact versions with hashes (requirements/dev.txt), and its subsets
+# for the image (all.txt: [all]) and the two machine roles (robot.txt, workstation.txt), the same
+# versions. Versions already locked stay unless UPGRADE=1; requirements/pins.in holds those kept
+# back on purpose (torch's CPU build, the mesh libraries the catalog was built with).
 LOCK_SOURCES := --find-links /opt/wheels --extra-index-url file:///opt/pypi-more/simple \
                 --extra-index-url file:///opt/pypi/simple
 LOCK := $(VENV)/bin/uv pip compile --quiet --generate-hashes --python $(PY) --index-strategy unsafe-best-match \
         --no-emit-find-links --no-emit-index-url $(if $(UPGRADE),--upgrade) $(LOCK_SOURCES)
 
 lock: setup
-	$(LOCK) pyproject.toml --extra all --extra dev -c requirements/pins.in -o requirements/all.txt
-	$(LOCK) pyproject.toml --extra robot -c requirements/all.txt -o requirements/robot.txt
-	$(LOCK) pyproject.toml --extra workstation -c requirements/all.txt -o requirements/workstation.txt
+	$(LOCK) pyproject.toml --extra all --extra dev -c requirements/pins.in -o requirements/dev.txt
+	for role in all robot workstation; do \
+	  $(LOCK) pyproject.toml --extra $$role -c requirements/dev.txt -o requirements/$$role.txt || exit 1; done
 	@! grep -q '^nvidia-' requirements/*.txt || { echo "the lock pulls a CUDA package (nvidia-*)"; exit 1; }
-	@echo "locked: $$(grep -c '^[a-z]' requirements/all.txt) packages (robot $$(grep -c '^[a-z]' requirements/robot.txt), workstation $$(grep -c '^[a-z]' requirements/workstation.txt))"
+	@for f in requirements/*.txt; do echo "$$f: $$(grep -c '^[a-z]' $$f) packages"; done
 
 demo: setup
 	$(VENV)/bin/recompose demo --seed $(SEED) --out $(OUT)
@@ -51,6 +52,30 @@ bench: setup
 # ruff's linter only: the code keeps its own line breaks (ruff format would rewrap it).
 lint: setup
 	$(VENV)/bin/ruff check .
+
+# The docker image, built from the lock without a registry: BASE is any Debian bookworm image (see
+# base-image), the wheels PyPI does not serve as wheels come from this machine's pip, and pip in
+# the build trusts this machine's CA bundle. VARIANT=cuda builds the GPU experts' image.
+BASE    ?= recompose-base:bookworm
+VARIANT ?= cpu
+TORCH_CUDA ?= 2.13.0
+IMAGE_INPUTS := deploy/docker/inputs
+
+image: setup
+	mkdir -p $(IMAGE_INPUTS)/wheels
+	$(PY) -m pip download -qq --no-deps --only-binary=:all: -d $(IMAGE_INPUTS)/wheels \
+	  $$(grep -E '^(torch|pybullet)==' requirements/all.txt | sed 's/ .*//')
+	cp "$$($(PY) -m pip config get global.cert 2>/dev/null || echo /etc/ssl/certs/ca-certificates.crt)" $(IMAGE_INPUTS)/ca-bundle.crt
+	docker build -f deploy/docker/Dockerfile --build-arg BASE_IMAGE=$(BASE) --build-arg VARIANT=$(VARIANT) \
+	  --build-arg TORCH_VERSION=$(TORCH_CUDA) --build-arg TORCH_FIND_LINKS=/inputs/wheels \
+	  -t recompose:$(if $(filter cuda,$(VARIANT)),cuda,latest) .
+
+# A minimal Debian bookworm base image, made locally (no image registry needed).
+base-image:
+	rm -rf build/rootfs && mkdir -p build
+	debootstrap --variant=minbase bookworm build/rootfs
+	tar -C build/rootfs -c . | docker import - $(BASE)
+	rm -rf build/rootfs
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -1,11 +1,15 @@
 """Deployment files: docker-compose, zenoh configs and deployment configs are valid.
 
-There is no Docker engine here, so the compose file is checked statically: every service runs
-a `recompose` command the CLI accepts, and it lists the same services as the launcher.
+The compose file is checked statically (every service runs a `recompose` command the CLI
+accepts, and it lists the same services as the launcher) and by docker-compose itself, which
+resolves the `gpu` profile's services without an engine.
 """
 
 from __future__ import annotations
 
+import re
+import shutil
+import subprocess
 from pathlib import Path
 
 import click
@@ -20,6 +24,7 @@ from services.app.registry import EXPERTS, SERVICES
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+GPU_SERVICES = {name for name, service in COMPOSE["services"].items() if "gpu" in service.get("profiles", [])}
 
 
 def _parses(argv: list[str]) -> click.Context:
@@ -31,7 +36,22 @@ def _parses(argv: list[str]) -> click.Context:
 
 
 def test_compose_lists_the_launcher_services():
-    assert set(COMPOSE["services"]) == set(SERVICES) | {"router"}
+    assert set(COMPOSE["services"]) - GPU_SERVICES == set(SERVICES) | {"router"}
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose is not installed")
+def test_the_gpu_profile_runs_the_experts_on_the_cuda_image_with_a_gpu_each():
+    resolved = subprocess.run(["docker-compose", "--profile", "gpu", "config"], cwd=ROOT, capture_output=True,
+                              text=True, check=True, timeout=60, env={"PATH": "/usr/bin:/bin:/usr/local/bin"})
+    services = yaml.safe_load(resolved.stdout)["services"]
+    assert {f"{name}-gpu" for name in EXPERTS} == GPU_SERVICES <= set(services)
+    for name in EXPERTS:
+        gpu, cpu = services[f"{name}-gpu"], services[name]
+        assert gpu["command"] == cpu["command"] and gpu["image"] == "recompose:cuda"
+        assert gpu["build"]["args"]["VARIANT"] == "cuda" and "VARIANT" not in cpu["build"]["args"]
+        (device,) = gpu["deploy"]["resources"]["reservations"]["devices"]
+        assert device["driver"] == "nvidia" and "gpu" in device["capabilities"]
+        assert "profiles" not in cpu
 
 
 @pytest.mark.parametrize("name", sorted(COMPOSE["services"]))
@@ -42,7 +62,7 @@ def test_every_compose_service_runs_a_valid_recompose_command(name):
     if name == "router":
         assert context.info_name == "router"
     else:
-        assert context.info_name == "run" and context.params["service"] == name
+        assert context.info_name == "run" and context.params["service"] == name.removesuffix("-gpu")
         config = context.params["config"]
         assert config is not None and (ROOT / "deploy" / config.name).exists()
 
@@ -65,7 +85,16 @@ def test_deployment_configs_load(path):
     assert deployment.robot and deployment.scan
 
 
-def test_dockerfile_installs_the_package_and_system_libraries():
+def test_dockerfile_installs_the_lock_and_system_libraries_with_base_and_torch_as_arguments():
     text = (ROOT / "deploy" / "docker" / "Dockerfile").read_text()
-    for needle in ("libusb-1.0-0", "libgl1", "libgomp1", "torch==2.13.0", "pip install --no-cache-dir ."):
+    for needle in ("libusb-1.0-0", "libgl1", "libgomp1", "--require-hashes", "requirements/all.txt",
+                   "pip install --no-cache-dir --no-deps ."):
         assert needle in text
+    arguments = set(re.findall(r"^ARG (\w+)", text, flags=re.M))
+    assert {"BASE_IMAGE", "VARIANT", "TORCH_FIND_LINKS"} <= arguments
+    assert re.search(r"^FROM \$\{BASE_IMAGE\}", text, flags=re.M)
+
+
+def test_the_build_context_leaves_out_local_state():
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert {".venv", "out", ".git"} <= set(ignored)

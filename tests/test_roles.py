@@ -26,14 +26,15 @@ def locked(name: str) -> dict[str, str]:
     return dict(re.findall(r"^([A-Za-z0-9_.-]+)==(\S+)", text, flags=re.M))
 
 
-def test_the_lock_is_the_cpu_build_and_the_roles_are_its_subsets():
-    everything = locked("all")
+def test_the_lock_is_the_cpu_build_and_the_image_and_roles_are_its_subsets():
+    everything = locked("dev")
     assert everything["torch"] == "2.13.0+cpu"
     assert not [name for name in everything if name.startswith("nvidia-")]
-    robot, workstation = locked("robot"), locked("workstation")
+    image, robot, workstation = locked("all"), locked("robot"), locked("workstation")
     assert "torch" not in robot and "pybullet" not in robot and "open3d" in robot
     assert "pybullet" not in workstation and "torch" in workstation
-    for role in (robot, workstation):
+    assert "pybullet" in image and "pytest" not in image
+    for role in (image, robot, workstation):
         assert {name: everything.get(name) for name in role} == role  # the same versions as the full lock
 
 
