@@ -64,6 +64,7 @@ class DeploymentConfig:
     scan: str = "scan0"
     """Scan id stamped on every message; a restarted service keeps it."""
     transport: TransportConfig = field(default_factory=TransportConfig)
+    """How this process joins the Zenoh network."""
     services: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Per-service config sections, by service name."""
     health_period_s: float = 2.0

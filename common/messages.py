@@ -1,4 +1,4 @@
-"""Every topic message of the system, schema v1 (DESIGN §3).
+"""Every topic message of the system, schema v1 (reference: docs/messages.md).
 
 The wire form of each is described in :mod:`common.codec`: a msgpack map with the header keys
 (``type``, ``version``, ``robot``, ``scan``, ``stamp``, ``seq``) and one key per field below,
@@ -105,7 +105,9 @@ class RGBDFrame(Message):
     K: np.ndarray = array_field("float64", (3, 3), default=np.eye(3))
     """Pinhole intrinsics of the colour-aligned depth (pixels)."""
     width: int = bounded(640, 1, 8192)
+    """Image width, pixels."""
     height: int = bounded(480, 1, 8192)
+    """Image height, pixels."""
     T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4))
     """Camera pose, OpenCV axes (x right, y down, z forward)."""
     color: np.ndarray = array_field("uint8", ("H", "W", 3))
@@ -125,7 +127,9 @@ class ViewDone(Message):
     """Capture finished view ``iteration``: its frames are out and the base is still."""
 
     iteration: int = bounded(0, 0)
+    """The view's number, that of the NavGoal it answers (0 = the first view, in place)."""
     pose: RobotPose = field(default_factory=RobotPose)
+    """Pose of the base at the view."""
     T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4))
     """Camera pose at the view."""
     first_seq: int = bounded(0, 0)
@@ -133,6 +137,7 @@ class ViewDone(Message):
     last_seq: int = bounded(0, 0)
     """Sequence number of the last RGBDFrame of this view."""
     odometry: Odometry = field(default_factory=Odometry)
+    """Cumulative odometry of the scan at the view."""
 
 
 @message
@@ -140,7 +145,9 @@ class NavGoal(Message):
     """Where the planner wants the next view taken."""
 
     iteration: int = bounded(0, 0)
+    """The view this goal asks for (k + 1 after scene state k; 0 = capture in place)."""
     target: RobotPose = field(default_factory=RobotPose)
+    """Pose of the base to take the view from."""
     camera_pitch: float = bounded(0.0, -1.6, 1.6)
     """Camera tilt, radians; positive looks down."""
     path: np.ndarray = array_field("float64", (None, 2))
@@ -154,9 +161,13 @@ class NavStatus(Message):
     """Progress of the base toward a goal."""
 
     iteration: int = bounded(0, 0)
+    """The goal this reports on."""
     state: str = one_of("moving", "reached", "failed")
+    """Under way, arrived, or stopped short (before a collision)."""
     pose: RobotPose = field(default_factory=RobotPose)
+    """Pose of the base now."""
     odometry: Odometry = field(default_factory=Odometry)
+    """Cumulative odometry of the scan now."""
     detail: str = ""
     """Human-readable reason when failed."""
 
@@ -185,9 +196,13 @@ class SceneState(Message):
     """Fusion's memory after view ``iteration``: grid, layout, and every object's partial scan."""
 
     iteration: int = bounded(0, 0)
+    """The last view fused."""
     grid: OccupancyGrid = field(default_factory=OccupancyGrid)
+    """The 2D occupancy grid of everything seen so far."""
     layout: Layout = field(default_factory=Layout)
+    """The estimated room layout."""
     objects: list[ObjectState] = field(default_factory=list)
+    """Every tracked object."""
     robot_pose: RobotPose = field(default_factory=RobotPose)
     """Last pose of the base."""
     bytes_held: int = bounded(0, 0)
@@ -202,6 +217,7 @@ class Candidate:
     """A runner-up retrieval candidate."""
 
     cad_id: str = ""
+    """Catalog model id."""
     score: float = 0.0
     """Matching score, higher is better."""
 
@@ -211,8 +227,11 @@ class PlacedObject:
     """One object of the recomposition: a catalog model placed with a 9-DoF pose."""
 
     id: int = bounded(0, 0)
+    """Fusion's instance id of the object."""
     category: str = ""
+    """Category of the retrieved model."""
     cad_id: str = ""
+    """Catalog model id."""
     translation: np.ndarray = array_field("float64", (3,))
     """World position of the model's canonical origin (m)."""
     rotation: np.ndarray = array_field("float64", (4,), default=(1.0, 0.0, 0.0, 0.0))
@@ -222,7 +241,9 @@ class PlacedObject:
     obb: OBB = field(default_factory=OBB)
     """The refined box the model was fitted to."""
     score: float = 0.0
+    """Retrieval score of the chosen model, higher is better."""
     candidates: list[Candidate] = field(default_factory=list)
+    """Runner-up models, best first."""
 
 
 @record
@@ -242,9 +263,13 @@ class Recomposition(Message):
     """The CAD scene after view ``iteration``."""
 
     iteration: int = bounded(0, 0)
+    """The scene state it was made from."""
     layout: Layout = field(default_factory=Layout)
+    """The room layout (fusion's estimate)."""
     objects: list[PlacedObject] = field(default_factory=list)
+    """One placed model per object with a retrieval so far."""
     relations: Relations = field(default_factory=Relations)
+    """Support pairs and correlations of the objects."""
 
 
 @record
@@ -252,7 +277,9 @@ class ViewCandidate:
     """A candidate next view of the NBV search."""
 
     target: RobotPose = field(default_factory=RobotPose)
+    """Pose of the base to take the view from."""
     camera_pitch: float = 0.0
+    """Camera tilt, radians; positive looks down."""
     heat: float = 0.0
     """Heat of its candidate point (Eq. 14)."""
     cost: float = 0.0
@@ -264,14 +291,19 @@ class Interest(Message):
     """What the planner found interesting at ``iteration`` and which view it chose (paper §5)."""
 
     iteration: int = bounded(0, 0)
+    """The scene state it was computed from."""
     frontier_points: np.ndarray = array_field("float32", (None, 3))
+    """Frontier points (N, 3) on the floor, world frame (m)."""
     object_points: np.ndarray = array_field("float32", (None, 3))
+    """Object points (N, 3), world frame (m)."""
     relation_points: np.ndarray = array_field("float32", (None, 3))
+    """Relation points (N, 3), world frame (m)."""
     heat_voxels: np.ndarray = array_field("float32", ("V", 3))
     """Centres (V, 3) of the voxels with non-zero heat."""
     heat: np.ndarray = array_field("float32", ("V",))
     """Their heat values."""
     candidates: list[ViewCandidate] = field(default_factory=list)
+    """The candidate views considered."""
     chosen: int = bounded(-1, -1)
     """Index into ``candidates``, -1 when none was chosen."""
 
@@ -281,6 +313,7 @@ class ScanDone(Message):
     """The scan is over."""
 
     iterations: int = bounded(0, 0)
+    """Views taken (goal 0 included)."""
     reason: str = ""
     """E.g. "no candidate view", "view budget spent"."""
 
@@ -290,11 +323,18 @@ class Health(Message):
     """A service's vital signs, published every few seconds."""
 
     service: str = ""
+    """Service name."""
     instance: str = ""
+    """Instance or worker id."""
     counters: dict[str, int] = field(default_factory=dict)
     """received, rejected, published, errors, ..."""
     latency_ms_p50: float = bounded(0.0, 0.0)
+    """Median handling time of the last deliveries, milliseconds."""
     latency_ms_p99: float = bounded(0.0, 0.0)
+    """99th percentile of the same, milliseconds."""
     rss_mb: float = bounded(0.0, 0.0)
+    """Resident memory of the process, MiB."""
     pss_mb: float = bounded(0.0, 0.0)
+    """Proportional set size (shared pages split among their users), MiB."""
     uptime_s: float = bounded(0.0, 0.0)
+    """Seconds since the service started."""

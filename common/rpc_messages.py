@@ -1,4 +1,4 @@
-"""Request/reply pairs of the expert RPCs, schema v1 (DESIGN §1, §3).
+"""Request/reply pairs of the expert RPCs, schema v1 (reference: docs/messages.md).
 
 Workers serve ``recompose/rpc/<service>/<worker>/<method>``; the query payload is the request
 message and the reply payload the reply message, both in the wire form of :mod:`common.codec`.
@@ -25,6 +25,7 @@ class ObjectScan:
     """One object's partial scan, as sent to pose and retrieval."""
 
     id: int = bounded(0, 0)
+    """Fusion's instance id of the object."""
     points: np.ndarray = array_field("float32", (None, 3))
     """Partial cloud (N, 3), world frame (m)."""
     category_scores: dict[str, float] = field(default_factory=dict)
@@ -36,22 +37,31 @@ class PoseRequest(Message):
     """Estimate the amodal OBB and shape feature of each object (paper §4.2)."""
 
     objects: list[ObjectScan] = field(default_factory=list)
+    """The objects to pose."""
     floor_z: float = 0.0
     """Floor height (m), so floor-standing boxes can extend to it."""
     preset: str = ""
+    """Implementation to use ("" = the worker's default)."""
 
 
 @record
 class PoseResult:
+    """The pose of one object scan."""
+
     id: int = bounded(0, 0)
+    """The scan's id."""
     obb: OBB = field(default_factory=OBB)
+    """Amodal box of the whole object."""
     feature: np.ndarray = array_field("float32", (None,))
     """Global shape feature (F,)."""
 
 
 @message
 class PoseReply(Message):
+    """Answer to a PoseRequest."""
+
     results: list[PoseResult] = field(default_factory=list)
+    """One result per object, in request order."""
     implementation: str = ""
     """Which preset answered (e.g. "classical", "learned")."""
 
@@ -64,9 +74,13 @@ class GraphObject:
     """An object node of the scene graph (paper §4.3)."""
 
     id: int = bounded(0, 0)
+    """Fusion's instance id of the object."""
     category: str = ""
+    """Its most voted category."""
     obb: OBB = field(default_factory=OBB)
+    """Its box from pose."""
     feature: np.ndarray = array_field("float32", (None,))
+    """Its shape feature (F,) from pose."""
 
 
 @message
@@ -74,20 +88,27 @@ class RelateRequest(Message):
     """Refine all OBBs jointly with their relations and predict pairwise correlations."""
 
     objects: list[GraphObject] = field(default_factory=list)
+    """The object nodes."""
     layout: Layout = field(default_factory=Layout)
+    """The room layout (empty when the method leaves it out)."""
     preset: str = ""
+    """Implementation to use ("" = the worker's default)."""
 
 
 @message
 class RelateReply(Message):
+    """Answer to a RelateRequest."""
+
     obbs: list[OBB] = field(default_factory=list)
     """Refined boxes, in request order."""
     object_ids: np.ndarray = array_field("int64", ("K",))
+    """Order of the rows and columns of ``correlation``."""
     correlation: np.ndarray = array_field("float32", ("K", "K"))
     """Pairwise correlation confidence in [0, 1] (rows/cols in ``object_ids`` order)."""
     support: np.ndarray = array_field("int64", (None, 2))
     """(M, 2) support pairs (child id, parent id), parent -1 = floor."""
     implementation: str = ""
+    """Which preset answered."""
 
 
 # ---------------------------------------------------------------- retrieval
@@ -98,6 +119,7 @@ class RetrievalQuery:
     """One object to retrieve a CAD model for."""
 
     scan: ObjectScan = field(default_factory=ObjectScan)
+    """The object's partial scan and category votes."""
     obb: OBB = field(default_factory=OBB)
     """The refined box the model must fit."""
 
@@ -107,16 +129,21 @@ class RetrieveRequest(Message):
     """Retrieve and align a catalog model for each object (paper §4.4)."""
 
     queries: list[RetrievalQuery] = field(default_factory=list)
+    """The objects to retrieve for."""
     catalog: str = ""
     """Catalog hash the caller expects ("" = whatever the worker holds)."""
     preset: str = ""
+    """Implementation to use ("" = the worker's default)."""
 
 
 @message
 class RetrieveReply(Message):
+    """Answer to a RetrieveRequest."""
+
     objects: list[PlacedObject] = field(default_factory=list)
     """One placement per query, in request order."""
     implementation: str = ""
+    """Which preset answered."""
 
 
 # ---------------------------------------------------------------- diagnostics and errors
@@ -127,14 +154,19 @@ class Probe(Message):
     """Diagnostic request every worker answers: echo ``payload`` after a CPU-bound task."""
 
     payload: bytes = b""
+    """Bytes to echo."""
     work_iterations: int = bounded(0, 0, 10**9)
     """Iterations of a fixed single-threaded arithmetic loop (0 = echo only)."""
 
 
 @message
 class ProbeReply(Message):
+    """Answer to a Probe."""
+
     payload: bytes = b""
+    """The request's payload."""
     worker: str = ""
+    """Id of the worker that answered."""
     checksum: int = 0
     """Result of the arithmetic loop, so it cannot be skipped."""
 
@@ -144,9 +176,12 @@ class RpcError(Message):
     """Why a worker could not serve a request (sent as a Zenoh error reply)."""
 
     code: str = ""
-    """"bad_request", "internal", "unknown_method", ..."""
+    """"bad_request" (the request did not decode or the worker refused it), "internal" (the
+    handler failed) or "unavailable" (a ``fusion/state`` query before the first view)."""
     detail: str = ""
+    """What went wrong, for people (at most 4000 characters from a worker)."""
     worker: str = ""
+    """Id of the worker (or instance) that answered."""
 
 
 __all__ = [
