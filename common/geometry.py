@@ -1,6 +1,6 @@
 """Rotation and rigid-transform helpers shared by every service.
 
-Conventions (DESIGN §3): quaternions are (w, x, y, z), rotations act on column vectors, poses
+Conventions (docs/conventions.md): quaternions are (w, x, y, z), rotations act on column vectors, poses
 are 4x4 ``T_world_x`` matrices mapping x-frame points into the world, angles in radians.
 """
 

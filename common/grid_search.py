@@ -13,7 +13,7 @@ traversable, so a path never squeezes between two blocked cells.
 - :func:`simplify_path` replaces a cell path by the fewest straight legs that stay on traversable
   cells (exact segment-cell traversal), which is what the base drives.
 
-Grid convention (DESIGN §3): row = y, column = x, cell (i, j) spans
+Grid convention (docs/conventions.md): row = y, column = x, cell (i, j) spans
 ``origin + [j, j + 1] x [i, i + 1] * resolution``; cell indices are ``(row, column)``.
 """
 

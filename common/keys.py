@@ -1,4 +1,4 @@
-"""Zenoh key expressions of the system (DESIGN §3), built in one place.
+"""Zenoh key expressions of the system (reference: docs/messages.md), built in one place.
 
 Per robot: ``recompose/<robot>/<topic>``; shared expert workers:
 ``recompose/rpc/<service>/<worker>/<method>`` with liveliness ``recompose/alive/<service>/<worker>``;

@@ -1,9 +1,9 @@
 """The oriented bounding box: the pose contract between fusion, perception, retrieval, planner.
 
-DESIGN §3: centre (3, world, m), rotation quaternion (w, x, y, z), extents (3: x = width,
-y = depth, z = height in the object's frame, front toward -y), ``front_known`` (False when only
-the box, not its facing, is estimated), and a fixed corner order: the bottom face
-counter-clockwise (seen from above) from (-x, -y), then the top face in the same order.
+Its parts (docs/conventions.md): centre (3, world, m), rotation quaternion (w, x, y, z), extents
+(3: x = width, y = depth, z = height in the object's frame, front toward -y), ``front_known``
+(False when only the box, not its facing, is estimated), and a fixed corner order: the bottom
+face counter-clockwise (seen from above) from (-x, -y), then the top face in the same order.
 """
 
 from __future__ import annotations

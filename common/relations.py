@@ -1,11 +1,11 @@
-"""Relation geometry of boxes, walls and the floor (paper §4.3, Eqs. 3, 5-7, 9-11; DESIGN §2).
+"""Relation geometry of boxes, walls and the floor (paper §4.3, Eqs. 3, 5-7, 9-11).
 
 Shared by perception (the relation losses and the classical optimisation), the planner (support
 and correlation relations for the NBV) and the benchmarks. Boxes are given as arrays: centres
-(..., 3), rotation matrices (..., 3, 3) and full extents (..., 3), world frame, metres (DESIGN §3;
+(..., 3), rotation matrices (..., 3, 3) and full extents (..., 3), world frame, metres (docs/conventions.md;
 :func:`boxes_of` converts :class:`common.obb.OBB` lists). Every function that a loss needs takes
 numpy arrays *or* torch tensors and answers in kind, so autograd flows through it; torch is
-imported only when a tensor comes in (DESIGN §3: ``common`` stays free of torch).
+imported only when a tensor comes in (``common`` stays free of torch).
 
 - Support relations (Fig. 6): boxes and centroids are projected onto the floor; a box supports
   another when the other's projected centroid lies inside its projection and the other's
@@ -17,7 +17,7 @@ imported only when a tensor comes in (DESIGN §3: ``common`` stays free of torch
   = penetration), and the accumulated support distance d_s along the chain down to the floor.
 - Correlation ground truth (Eqs. 9-11): C = exp(w_S SD + w_T TE + w_R RE), SD = 1 for a pair with
   no support relation, TE the centre distance, RE the angle between the x-axes in degrees / 100
-  (as DESIGN §7 reads Eq. 11); the diagonal is 1.
+  (as docs/metrics.md reads Eq. 11); the diagonal is 1.
 - Soft volumetric IoU (Eq. 5, 10³ grid): the intersection volume is integrated on a 10 x 10 x 10
   grid spanning the overlap of the two boxes' axis-aligned bounds, with a partial-volume
   occupancy — per box axis a ramp of the signed distance to the faces, one cell wide, clamped to

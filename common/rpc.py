@@ -1,4 +1,4 @@
-"""RPC to pools of expert workers over Zenoh queries (DESIGN §1).
+"""RPC to pools of expert workers over Zenoh queries (docs/architecture.md).
 
 Zenoh does not load-balance several queryables on one key, so each worker declares its own key
 ``recompose/rpc/<service>/<worker>/<method>`` and a liveliness token

@@ -1,4 +1,4 @@
-"""SceneSpec: the simulator's input, a room a user may also write by hand (DESIGN §5).
+"""SceneSpec: the simulator's input, a room a user may also write by hand (docs/conventions.md).
 
 JSON: ``{"version": 1, "name", "floor": [[x, y], ...], "wall_height", "objects": [{"id",
 "category", "cad_id" or "mesh" (a path), "translation": [3], "rotation": [w, x, y, z],

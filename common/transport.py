@@ -1,4 +1,4 @@
-"""Zenoh sessions, typed publishers and subscribers, liveliness (DESIGN §1, §3).
+"""Zenoh sessions, typed publishers and subscribers, liveliness (docs/architecture.md).
 
 Rules this module enforces so services do not have to remember them:
 

@@ -3,7 +3,7 @@
 The default is an Intel RealSense D435i with depth aligned to its colour stream at 640x480
 (fx = fy ≈ 615 px, principal point at the image centre), the camera the paper's real-robot
 experiments use (paper §6.1). Pixel coordinates follow OpenCV: pixel (u, v) = (column, row), the
-centre of the top-left pixel at (0, 0); the camera frame is x right, y down, z forward (DESIGN §3).
+centre of the top-left pixel at (0, 0); the camera frame is x right, y down, z forward (docs/conventions.md).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ display, dining table + chairs, and single pieces along walls. These are the sup
 wall relations the paper's relation graph (§4.3) feeds on. A group is laid out in its own frame;
 :mod:`sim.arrange` then finds it a place in the room.
 
-Group frame: metres, front toward -y like a CAD canonical frame (DESIGN §3). A wall group's wall
+Group frame: metres, front toward -y like a CAD canonical frame (docs/conventions.md). A wall group's wall
 runs along the x-axis at y = 0 and its members stand at y < 0, backs (+y) to the wall; a
 free-standing group (a dining set) is centred on its origin. Objects standing on others are
 placed on the parent's top (z = top + gap + half height) where a downward ray confirms a

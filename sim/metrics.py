@@ -1,4 +1,4 @@
-"""Recomposition and scanning metrics over the ground truth (paper §6.2, made exact in DESIGN §7).
+"""Recomposition and scanning metrics over the ground truth (paper §6.2, made exact in docs/metrics.md).
 
 Predictions are matched one-to-one to ground-truth objects by Hungarian assignment on centre
 distance; pairs farther apart than 1 m stay unmatched. Per matched pair: TE (Eq. 10, metres), RE
@@ -34,7 +34,7 @@ _UNMATCHABLE_COST = 1e6
 
 @dataclass
 class MetricsConfig:
-    """Thresholds of the recomposition metrics (paper §6.2, DESIGN §7)."""
+    """Thresholds of the recomposition metrics (paper §6.2; docs/metrics.md)."""
 
     match_radius_m: float = 1.0
     """A prediction farther than this from a GT centre cannot be matched to it, metres."""
@@ -202,7 +202,7 @@ class RecompositionScorer:
                            pose_correct=category_correct and max(te, re, se) <= threshold)
 
     def score(self, recomposition: dict[str, Any]) -> SceneMetrics:
-        """Figures of a ``recomposition.json`` dict (DESIGN §5) against this scene's GT."""
+        """Figures of a ``recomposition.json`` dict (docs/conventions.md) against this scene's GT."""
         predictions = parse_predictions(recomposition)
         pairs = match_objects(np.array([g.translation for g in self.gt]).reshape(-1, 3),
                               np.array([p.translation for p in predictions]).reshape(-1, 3),
@@ -235,7 +235,7 @@ class RecompositionScorer:
 
 def recomposition_metrics(spec: SceneSpec, recomposition: dict[str, Any], geometry: ModelGeometry,
                           config: MetricsConfig | None = None) -> SceneMetrics:
-    """CA, PA, PE, TE, RE, SE, GE, n_gt, n_pred and the matches of one recomposition (DESIGN §7)."""
+    """CA, PA, PE, TE, RE, SE, GE, n_gt, n_pred and the matches of one recomposition (docs/metrics.md)."""
     return RecompositionScorer(spec, geometry, config).score(recomposition)
 
 
@@ -261,7 +261,7 @@ def parse_predictions(recomposition: dict[str, Any]) -> list[PlacedModel]:
 
 @dataclass
 class MotionConfig:
-    """The simulated base's motion model behind TC (DESIGN §7)."""
+    """The simulated base's motion model behind TC (docs/metrics.md)."""
 
     speed_m_s: float = 0.5
     """Driving speed, m/s."""
@@ -278,7 +278,7 @@ def motion_time_s(distance_m: float, turned_rad: float, config: MotionConfig | N
 
 
 def scanning_figures(distance_m: float, motion_s: float, compute_s: float, n_goals: int) -> dict[str, float | int]:
-    """DC (m), TC (min) and NBV of a scan (paper §6.2, DESIGN §7).
+    """DC (m), TC (min) and NBV of a scan (paper §6.2; docs/metrics.md).
 
     ``distance_m`` and ``motion_s`` are the scan's final cumulative odometry, ``compute_s`` the
     measured compute time on the loop's critical path (seconds), ``n_goals`` the goals executed.

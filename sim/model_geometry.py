@@ -1,6 +1,6 @@
 """Geometry of the models a SceneSpec or a recomposition names: extents, symmetry, surface samples.
 
-The metrics (DESIGN §7: SE on OBB extents, RE up to the model's symmetry, GE as a chamfer
+The metrics (docs/metrics.md: SE on OBB extents, RE up to the model's symmetry, GE as a chamfer
 distance on 10k surface samples) and the room generator both need, for a placed object, its
 canonical extents, mesh and surface points, whether the object names a catalog model
 (``cad_id``) or a mesh file a user wrote into a SceneSpec (``mesh``). :class:`ModelGeometry`
@@ -35,7 +35,7 @@ class ModelGeometryConfig:
     """How surface samples are drawn."""
 
     n_surface_samples: int = 10000
-    """Points sampled per model surface (DESIGN §7: 10k)."""
+    """Points sampled per model surface (docs/metrics.md: 10k)."""
     sample_seed: int = 0
     """Seed of the surface sampling, so scores repeat exactly."""
 
@@ -107,7 +107,7 @@ def place_points(points: np.ndarray, rotation: np.ndarray, scale: np.ndarray,
                  translation: np.ndarray) -> np.ndarray:
     """Canonical points (N, 3) of a placed model in the world: R · (scale ⊙ x) + t.
 
-    ``rotation`` (3, 3), ``scale`` (3,), ``translation`` (3,) metres (DESIGN §3).
+    ``rotation`` (3, 3), ``scale`` (3,), ``translation`` (3,) metres (docs/conventions.md).
     """
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:

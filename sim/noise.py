@@ -1,4 +1,4 @@
-"""Depth-sensor noise after Handa et al. 2014 (ICL-NUIM), vectorised (paper §6.1, DESIGN §6).
+"""Depth-sensor noise after Handa et al. 2014 (ICL-NUIM), vectorised (paper §6.1).
 
 The paper adds this model to Habitat's depth; we add it to our renderers' depth. Three effects,
 in the order the model applies them to a noiseless depth image Z (metres):

@@ -1,4 +1,4 @@
-"""Rendering the simulated room: colour, metric depth and ground-truth instance ids (DESIGN §6).
+"""Rendering the simulated room: colour, metric depth and ground-truth instance ids.
 
 Two renderers draw the same world-frame triangles of :class:`sim.world.World`:
 

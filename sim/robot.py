@@ -1,8 +1,8 @@
-"""The simulated mobile base: a disc robot carrying the camera (paper §6.1, DESIGN §6–7).
+"""The simulated mobile base: a disc robot carrying the camera (paper §6.1).
 
 The paper's robot (Habitat's agent; a Fetch in the real world) moves between viewpoints; ours is
 a disc of radius 0.25 m that follows waypoint paths by turning in place toward the next waypoint
-at 90°/s and then driving straight at 0.5 m/s — the speeds DESIGN §7 charges motion time with.
+at 90°/s and then driving straight at 0.5 m/s — the speeds TC charges motion time with (docs/metrics.md).
 The camera sits above the disc centre at 1.2–1.5 m with a downward pitch.
 
 Collisions are checked in 2D: the robot is a column as tall as its camera, so anything standing
@@ -42,9 +42,9 @@ class RobotConfig:
     max_camera_pitch_deg: float = 60.0
     """Largest tilt the mount allows either way, degrees."""
     linear_speed_m_s: float = 0.5
-    """Driving speed, metres per second (DESIGN §7)."""
+    """Driving speed, metres per second (docs/metrics.md)."""
     angular_speed_deg_s: float = 90.0
-    """Turning speed in place, degrees per second (DESIGN §7)."""
+    """Turning speed in place, degrees per second (docs/metrics.md)."""
     collision_step_m: float = 0.01
     """Spacing of the collision samples along a straight drive, metres."""
 

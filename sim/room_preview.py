@@ -1,6 +1,6 @@
 """Top-down picture of a SceneSpec: floor, walls, labelled object footprints with their fronts, robot start.
 
-For ``recompose scene generate --preview`` (DESIGN §5): a person checks at a glance that a
+For ``recompose scene generate --preview``: a person checks at a glance that a
 room is arranged the way rooms are. Footprints are the objects' oriented boxes projected on the
 floor (objects standing on others dashed, on top), an arrow shows each front (canonical -y),
 the disc and arrow the robot's start pose. matplotlib with the Agg backend, no display needed.

@@ -1,6 +1,6 @@
 """Irregular floor polygons for procedural rooms: rectangles, L, T, U and notched rectangles.
 
-Stands in for the ScanNet rooms of the paper's benchmark (§6.1; DESIGN §6): the layout
+Stands in for the ScanNet rooms of the paper's benchmark (§6.1; docs/architecture.md): the layout
 estimator (paper §4.1) must recover floors with long perpendicular edges and re-entrant
 corners. Each family is built as a bounding rectangle minus axis-aligned cut-outs, scaled to a
 target area, turned by a multiple of 90° and validated: every part of the floor must be at least

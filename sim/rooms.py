@@ -1,4 +1,4 @@
-"""Procedural rooms as SceneSpecs: the evaluation and training worlds (issue 3, part 2; DESIGN §5, §6).
+"""Procedural rooms as SceneSpecs: the evaluation and training worlds (issue 3, part 2).
 
 Stands in for the Scan2CAD/ScanNet scenes of the paper (§6.1): an irregular floor
 (:mod:`sim.room_shapes`, 12-60 m², walls 2.4-3 m) furnished with 8-25 catalog models in
@@ -7,7 +7,7 @@ objects on others, no interpenetration, corridors >= 0.9 m, every region reachab
 viewable — and a free robot start. A room's program (bedroom, office, living, dining, bathroom,
 studio) decides which groups it gets. Deterministic by seed: the seed picks the shape family
 (cycling through all five), every other draw comes from ``numpy.random.default_rng([seed,
-attempt])``. Evaluation rooms use the catalog's test-split variants (DESIGN §6); training rooms
+attempt])``. Evaluation rooms use the catalog's test-split variants (docs/architecture.md); training rooms
 pass ``split="train"``. Models are placed at a uniform scale jittered by ±5 % (GroupConfig).
 """
 

@@ -1,4 +1,4 @@
-"""The simulated instance segmenter: ground-truth ids through an error model (DESIGN §6).
+"""The simulated instance segmenter: ground-truth ids through an error model (docs/architecture.md).
 
 The paper segments frames with Mask R-CNN (paper §3); a perfect mask from the renderer would make
 category accuracy trivially 1, so in simulation the ground-truth instance image goes through the

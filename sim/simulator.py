@@ -1,6 +1,6 @@
-"""The simulator: a room, a camera and a base behind one small interface (DESIGN §6).
+"""The simulator: a room, a camera and a base behind one small interface (docs/architecture.md).
 
-habitat-lab style (STYLE.md): ``reset(seed)``, ``render()``, ``move(waypoints, final_yaw)``,
+habitat-lab style: ``reset(seed)``, ``render()``, ``move(waypoints, final_yaw)``,
 ``close()`` and context-manager support, so the capture service can drive a real RealSense +
 base, or a replay, through the same calls. A :class:`Simulator` owns a :class:`sim.world.World`,
 a renderer picked by name from :data:`RENDERERS`, the Handa depth noise, the segmentation error

@@ -1,4 +1,4 @@
-"""The simulated room: a pybullet DIRECT world built from a SceneSpec (DESIGN §6, paper §6.1).
+"""The simulated room: a pybullet DIRECT world built from a SceneSpec (paper §6.1).
 
 The paper scans Scan2CAD rooms in Habitat; we build each room from a SceneSpec instead: a floor
 slab under the floor polygon, walls as vertical slabs along every polygon edge (one mitred ring,

@@ -1,4 +1,4 @@
-"""``recompose eval``: the benchmark over many rooms, in paper-style tables (paper §6, DESIGN §5).
+"""``recompose eval``: the benchmark over many rooms, in paper-style tables (paper §6; docs/metrics.md).
 
 Scans run one at a time (so compute times are not inflated by each other), each through the
 same runner as ``recompose demo``, into ``OUT/scans/<method>/seed-<n>/``; a scan whose

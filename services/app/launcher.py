@@ -1,4 +1,4 @@
-"""The launcher: an embedded Zenoh router plus every service as its own process (DESIGN §4).
+"""The launcher: an embedded Zenoh router plus every service as its own process (docs/architecture.md).
 
 ``recompose demo`` and tests use it to bring a whole stack up on one machine: it opens a
 router session inside this process on a free loopback port (or where asked), writes the

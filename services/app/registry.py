@@ -1,4 +1,4 @@
-"""Every service of the stack by name (DESIGN §1): what ``recompose run NAME`` starts.
+"""Every service of the stack by name (docs/architecture.md): what ``recompose run NAME`` starts.
 
 A target may also be given as ``package.module:Class`` (any :class:`common.runtime.Service`
 subclass), which is how tests and users run services of their own in the same stack.

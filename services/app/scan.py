@@ -1,4 +1,4 @@
-"""``recompose demo``: one full distributed scan of a simulated room on this machine (DESIGN §4–5).
+"""``recompose demo``: one full distributed scan of a simulated room on this machine (docs/architecture.md).
 
 The runner is the only code that holds the ground truth. It builds (or loads) the room, starts
 the router and every service as its own process through the launcher, watches the scan until
@@ -41,7 +41,7 @@ class DemoConfig:
     scene: Path | None = None
     """A SceneSpec to scan instead of a generated room."""
     method: str = "ours"
-    """Scanning/recomposition method (DESIGN §5)."""
+    """Scanning/recomposition method (docs/architecture.md, Methods)."""
     max_views: int = 40
     """View budget."""
     listen: str | None = None
@@ -119,7 +119,7 @@ def _wait_for_outputs(out: Path, since: float, stack: Stack, timeout_s: float = 
 
 
 def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: float) -> dict[str, Any]:
-    """report.json: the paper's metrics (DESIGN §7) for this scan."""
+    """report.json: the paper's metrics (docs/metrics.md) for this scan."""
     from sim.metrics import recomposition_metrics, scanning_figures
     from sim.model_geometry import ModelGeometry
 

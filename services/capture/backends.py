@@ -1,4 +1,4 @@
-"""The robot's body behind one interface: a camera plus a base (DESIGN §1 `capture`).
+"""The robot's body behind one interface: a camera plus a base (docs/architecture.md).
 
 The capture service talks only to :class:`CaptureBackend`; backends are registered by name in
 :data:`BACKENDS` and picked by config, so a ``realsense`` or ``replay`` backend slots in without

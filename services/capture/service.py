@@ -1,4 +1,4 @@
-"""The capture service: executes NavGoals and publishes what the camera sees (DESIGN §1).
+"""The capture service: executes NavGoals and publishes what the camera sees (docs/architecture.md).
 
 For each NavGoal k (see the scan-loop protocol): follow the path (NavStatus "moving"), capture
 ``frames_per_view`` RGBDFrames at the goal (and optionally one every ``frames_while_moving_m``

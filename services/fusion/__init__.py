@@ -1,4 +1,4 @@
-"""The fusion service: the robot's memory (paper §3, §4.1; DESIGN §1).
+"""The fusion service: the robot's memory (paper §3, §4.1; docs/architecture.md).
 
 Frames come in (:mod:`.intake`), their instance detections are tracked into per-object partial
 clouds (:mod:`.association`, :mod:`.objects`, :mod:`.object_cloud`), their points build the 2D

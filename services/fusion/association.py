@@ -1,7 +1,7 @@
 """Instance association: which tracked object each detection of a frame is (paper §3).
 
 The paper maintains object identity across frames "by the KNN method based on the bounding boxes
-of objects". Segmenter labels are arbitrary per frame (DESIGN §6), so identity comes only from
+of objects". Segmenter labels are arbitrary per frame, so identity comes only from
 geometry. For every detection the ``neighbours`` nearest objects (by box-centre distance) within
 a gate (gap between the two axis-aligned boxes) are candidates; each candidate pair scores
 

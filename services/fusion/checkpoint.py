@@ -1,4 +1,4 @@
-"""Fusion checkpoints: the memory survives a crash (DESIGN §1: fusion is per robot, checkpointed).
+"""Fusion checkpoints: the memory survives a crash (docs/architecture.md).
 
 After every view the whole fusion state (objects, grid layers, the last published SceneState)
 is written to ``<root>/<robot>/<scan>/fusion.ckpt``; a fusion that starts for the same robot and

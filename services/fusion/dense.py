@@ -1,4 +1,4 @@
-"""Optional dense TSDF of the whole room, as a reconstruction-oriented scanner keeps (DESIGN §5).
+"""Optional dense TSDF of the whole room, as a reconstruction-oriented scanner keeps (docs/architecture.md).
 
 The paper's point (§6.3, Table 2) is that keeping partial object scans and a 2D grid costs far
 less memory than a dense reconstruction. The ``coverage`` baseline (AsyncScan-style) integrates

@@ -1,4 +1,4 @@
-"""Scene fusion: frames in, the scene state of every view out (paper §3, §4.1; DESIGN §1, §3).
+"""Scene fusion: frames in, the scene state of every view out (paper §3, §4.1; docs/architecture.md).
 
 :class:`SceneFusion` composes the per-frame work (intake, object association and fusion,
 occupancy evidence, the optional dense TSDF) and the per-view work (object cleaning and

@@ -1,4 +1,4 @@
-"""The fusion service: frames and views in, the checkpointed scene state out (DESIGN §1, §3).
+"""The fusion service: frames and views in, the checkpointed scene state out (docs/architecture.md).
 
 Per robot. It integrates every ``sensor/rgbd`` RGBDFrame as it comes (a frame that would corrupt
 the memory is rejected with its reason, counted in ``rejected_frames`` and logged; frames the codec

@@ -1,4 +1,4 @@
-"""Classical object pose: a gravity-aligned minimum-area OBB of the partial cloud (DESIGN §6).
+"""Classical object pose: a gravity-aligned minimum-area OBB of the partial cloud (docs/architecture.md).
 
 The counterpart of the paper's pose network (§4.2), a fallback, an ablation and the bar the
 network must beat. Steps, for one object's partial cloud (world frame) and the floor height:

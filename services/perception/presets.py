@@ -1,4 +1,4 @@
-"""Perception implementations by name: the preset registry behind a request's ``preset`` (DESIGN §5).
+"""Perception implementations by name: the preset registry behind a request's ``preset``.
 
 A preset offers a pose estimator (paper §4.2), a relation optimiser (§4.3), or both, built
 lazily from the service config on a device. A request's ``preset`` names one; "" picks the

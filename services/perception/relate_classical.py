@@ -1,6 +1,6 @@
 """Classical relation-guided optimisation: direct minimisation of the RGCN's loss terms (paper §4.3).
 
-The counterpart of the RGCN (DESIGN §6): instead of a network that predicts refined boxes, the
+The counterpart of the RGCN (docs/architecture.md): instead of a network that predicts refined boxes, the
 boxes themselves are optimised. Each object's box gets a translation (3), a yaw (1) and a
 log-scale (3) offset from its input estimate; the objective is the paper's Eq. 4 without the
 correlation term (there is nothing to learn here),

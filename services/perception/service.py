@@ -1,4 +1,4 @@
-"""The perception expert: pose and relate RPC workers (DESIGN §1; paper §4.2-4.3).
+"""The perception expert: pose and relate RPC workers (paper §4.2-4.3; docs/architecture.md).
 
 Stateless workers that scale out (``per_robot = False``): each serves ``pose`` (object clouds ->
 amodal OBBs + shape features) and ``relate`` (scene graph with layout -> refined OBBs, the

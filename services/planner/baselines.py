@@ -1,4 +1,4 @@
-"""The exploration baselines of DESIGN §5 (paper §6.4), on the same grid, navigator and A* paths.
+"""The exploration baselines (paper §6.4; docs/architecture.md), on the same grid, navigator and A* paths.
 
 - ``frontier`` (explore_lite-style, Hörner 2016): every frontier of at least ``min_size_m`` gets
   the cost potential_scale · travel - gain_scale · size (explore_lite's defaults 3 and 1, both in

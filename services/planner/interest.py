@@ -3,7 +3,7 @@
 Frontier points come from the occupancy grid; object points compare each object's scan with its
 placed CAD model; relation points come from the recomposition's support pairs and correlations
 (or, for the explicit-relations ablation, Eq. 9 on the current boxes). The method's switches
-(DESIGN §5: w/o OP, w/o RP, w/o Opt) turn the last two off.
+(paper §6.5: w/o OP, w/o RP, w/o Opt) turn the last two off.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The scan loop of one robot (DESIGN §1, paper §3): scene state k -> recomposition k -> NBV ->
+"""The scan loop of one robot (paper §3; docs/architecture.md): scene state k -> recomposition k -> NBV ->
 goal k+1 or scan done.
 
 :class:`ScanLoop` holds the scan's memory — the experts' caches (in its :class:`Recomposer`), the
@@ -47,7 +47,7 @@ class ScanLoopConfig:
     """The scan loop: which method, how many views, and every algorithm's parameters."""
 
     method: str = "ours"
-    """A name of services.planner.methods.METHODS (DESIGN §5)."""
+    """A name of services.planner.methods.METHODS (docs/architecture.md, Methods)."""
     max_views: int = 40
     """View budget: the scan ends after this many views (goal 0 included)."""
     recompose: RecomposerConfig = field(default_factory=RecomposerConfig)

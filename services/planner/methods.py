@@ -1,4 +1,4 @@
-"""The scanning and recomposition methods of DESIGN §5 (paper §6.4-6.5), as presets in one registry.
+"""The scanning and recomposition methods (paper §6.4-6.5; docs/architecture.md), as presets in one registry.
 
 A :class:`Method` says which next-best-view strategy the planner runs, which implementation each
 expert uses (the ``preset`` of its requests: "" = the worker's best, "classical", ablation names)

@@ -1,7 +1,7 @@
 """Object interest points: where a retrieved CAD model and the object's scan disagree (paper §5.1).
 
 For each object, the scan and the placed CAD model (its catalog surface sample mapped to the world
-with the placement R·(s ⊙ x) + t, DESIGN §3) are voxelised on one grid in the model's frame. The
+with the placement R·(s ⊙ x) + t, docs/conventions.md) are voxelised on one grid in the model's frame. The
 occupancy is binary, so two corresponding cells differ by more than 0.5 exactly when one is
 occupied and the other is not. When more than half of the cells occupied by either differ, the
 object gets an interest point p = 0.75 p_m + 0.25 p_s, with p_m the CAD point farthest from the

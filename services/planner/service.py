@@ -1,4 +1,4 @@
-"""The planner service: the brain of one robot's scan (DESIGN §1, the scan-loop protocol).
+"""The planner service: the brain of one robot's scan (docs/architecture.md, the scan-loop protocol).
 
 It starts the scan with goal 0 (capture in place) once capture, fusion and at least one worker of
 each expert pool are alive, then on every SceneState k publishes Recomposition(k), Interest(k)

@@ -1,4 +1,4 @@
-"""The recorder's scene outputs (DESIGN §5): ``recomposition.json`` and ``scene.glb``.
+"""The recorder's scene outputs (docs/conventions.md): ``recomposition.json`` and ``scene.glb``.
 
 ``recomposition.json`` is Scan2CAD-like: ``{"layout": {"floor": [[x, y], ...], "floor_z": z,
 "walls": [{"p0": [x, y], "p1": [x, y], "height": h}]}, "objects": [{"id", "category", "cad_id",
@@ -49,7 +49,7 @@ def obb_json(box: OBB) -> dict[str, Any]:
 
 
 def recomposition_json(recomposition: Recomposition) -> dict[str, Any]:
-    """The DESIGN §5 form of a recomposition (exactly its keys)."""
+    """The recomposition.json form of a recomposition (docs/conventions.md; exactly its keys)."""
     return {"layout": layout_json(recomposition.layout), "objects": [object_json(o) for o in recomposition.objects]}
 
 

@@ -1,4 +1,4 @@
-"""Recording every topic of a robot to MCAP (DESIGN §1 "recorder"; read back with the ``mcap`` reader).
+"""Recording every topic of a robot to MCAP (read back with the ``mcap`` reader).
 
 Payloads are stored as they travel: the msgpack wire form of :mod:`common.codec`. Each message
 type gets one schema (encoding "msgpack"; its data is a JSON description of the type — its name,

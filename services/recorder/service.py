@@ -1,4 +1,4 @@
-"""The recorder service: records every topic of its robot and writes the scan's outputs (DESIGN §1, §5).
+"""The recorder service: records its robot's topics and writes the scan's outputs (docs/architecture.md).
 
 Everything published under ``recompose/<robot>/`` for this scan goes into ``recording.mcap``
 (one channel per topic, msgpack payloads, one schema per message type; flushed every second).

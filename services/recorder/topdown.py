@@ -1,4 +1,4 @@
-"""The top-down picture of a scan (``topdown.png``): grid, layout, path, views, objects (DESIGN §5).
+"""The top-down picture of a scan (``topdown.png``): grid, layout, path, views, objects.
 
 Drawn with matplotlib's Agg backend from the last SceneState (occupancy grid: unknown grey, free
 white, obstacles dark), the final recomposition (floor polygon, walls, each object's box footprint

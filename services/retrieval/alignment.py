@@ -10,7 +10,7 @@ per-axis scale changes with the turn.
 Frames: a box-frame point p (m) becomes, under turn k, the model-axes point Rz(k·90°)ᵀ p; divided by
 the box extents seen in model axes it lies in the unit cube, where the model's canonical points
 divided by its extents lie too. The placement maps canonical x to the world as
-R · (scale ⊙ x) + translation (DESIGN §3).
+R · (scale ⊙ x) + translation (docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def unit_points_in_model_axes(unit_box_points: np.ndarray, turn: int) -> np.ndar
 
 @dataclass
 class Placement:
-    """A catalog model placed in the world (DESIGN §3)."""
+    """A catalog model placed in the world (docs/conventions.md)."""
 
     translation: np.ndarray
     """World position (3,) of the model's canonical origin, metres."""

@@ -1,4 +1,4 @@
-"""The retrieval presets a request may name (DESIGN §5 methods; STYLE: one registry, no branches).
+"""The retrieval presets a request may name (one registry, no branches).
 
 - ``classical``: occupancy-only matching over the prior's categories, then ICP (needs no weights);
 - ``learned``: embedding top-k over the whole catalog, decoded-occupancy matching, ICP (Fig. 7);

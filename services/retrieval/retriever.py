@@ -7,7 +7,7 @@ closest to the scan points, refined by ICP against the scan (:mod:`icp`), and re
 score and runner-ups. Retrievers differ in where the
 candidates come from and which occupancy they are matched against.
 
-The classical retriever (DESIGN §6: "occupancy-only matching") needs no training: candidates are
+The classical retriever (occupancy-only matching) needs no training: candidates are
 every catalog model of the voted categories and their confusable neighbours, matched against the
 raw occupancy of the partial scan. It is the bar the learned retriever must beat.
 """

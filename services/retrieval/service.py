@@ -1,4 +1,4 @@
-"""The retrieval expert: ``retrieve`` RPC workers (DESIGN §1; paper §4.4).
+"""The retrieval expert: ``retrieve`` RPC workers (paper §4.4; docs/architecture.md).
 
 Stateless workers that scale out (``per_robot = False``; ``docker compose up --scale
 retrieval=N``): each serves ``retrieve`` (a batch of object clouds with their refined boxes and

@@ -1,4 +1,4 @@
-"""Training batches for the retrieval networks from pose-dataset scans (paper §4.4; DESIGN §6).
+"""Training batches for the retrieval networks from pose-dataset scans (paper §4.4).
 
 The scans are those of :mod:`sim.datasets.pose` (partial clouds of catalog objects in generated
 rooms, with the complete model's GT box and CAD id). A :class:`ScanSet` holds them in their GT

@@ -1,4 +1,4 @@
-"""Retrieval weights on disk: the shipped file, its hash, saving and loading (DESIGN §2).
+"""Retrieval weights on disk: the shipped file, its hash, saving and loading.
 
 A weights file is a ``torch.save`` dict ``{"format": "recompose-retrieval", "version": 1,
 "network": NetworkConfig JSON, "state_dict": ..., "metadata": {...}}``; metadata records the

@@ -1,4 +1,4 @@
-"""Toilet and bathtub families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Toilet and bathtub families of the procedural CAD catalog.
 
 Toilets: close-coupled (tank on the bowl), wall-hung on a concealed cistern box, back-to-wall
 pans in front of a cistern unit, one-piece, and high-cistern toilets. The bowl is an elliptical

@@ -1,4 +1,4 @@
-"""Bed families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Bed families of the procedural CAD catalog.
 
 Platform beds, panel beds with a footboard, four-poster beds with a canopy frame, sleigh beds
 with curved ends, bunk beds and beds with a slatted headboard, in single to king mattress sizes

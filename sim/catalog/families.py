@@ -2,7 +2,7 @@
 
 Variant ``v`` of a category is built by family ``v mod len(families)`` with parameters drawn from
 a generator seeded by (catalog seed, category, v), so a category's first variants are the same
-in a small catalog and in a large one. DESIGN §6 ("Data") explains why the catalog is procedural.
+in a small catalog and in a large one. docs/architecture.md explains why the catalog is procedural.
 """
 
 from __future__ import annotations

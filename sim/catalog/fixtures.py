@@ -1,4 +1,4 @@
-"""Display and lamp families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Display and lamp families of the procedural CAD catalog.
 
 Displays: flat monitors on a pedestal or a V-shaped foot, curved monitors, all-in-one computers
 and televisions on two feet or a central stand; the screen faces -y. Monitors are 0.48-0.72 m

@@ -1,4 +1,4 @@
-"""Trash bin and plant families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Trash bin and plant families of the procedural CAD catalog.
 
 Trash bins: open round waste baskets (inf) and round bins with a domed push lid (inf), square
 open bins (c4), rectangular swing-lid bins (c2), and round or rectangular pedal bins, whose

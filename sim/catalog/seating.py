@@ -1,4 +1,4 @@
-"""Chair and sofa families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Chair and sofa families of the procedural CAD catalog.
 
 Chairs: four-leg chairs with slatted, railed or panel backs, upholstered dining chairs, sled and
 cantilever tube frames, swivel office chairs on a five-star base, lounge armchairs and bar chairs.

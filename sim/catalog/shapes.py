@@ -1,4 +1,4 @@
-"""Solid primitives and the design record of the procedural CAD catalog (DESIGN §6, "Data").
+"""Solid primitives and the design record of the procedural CAD catalog.
 
 The paper retrieves ShapeNet models aligned by Scan2CAD (§6.1); we have neither, so every model
 is built here from a few solid primitives (boxes, rounded slabs, cylinders, rods, ellipsoids,

@@ -1,4 +1,4 @@
-"""Cabinet, bookshelf and nightstand families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Cabinet, bookshelf and nightstand families of the procedural CAD catalog.
 
 Case goods are a carcass (a box on a plinth, legs or feet) with drawer and door fronts and pulls
 on its -y face, or with open compartments cut out of it (bookshelves, cubbies). Cabinets: two-door

@@ -1,4 +1,4 @@
-"""Table and desk families of the procedural CAD catalog (DESIGN §6, "Data").
+"""Table and desk families of the procedural CAD catalog.
 
 Tables: rectangular and square four-leg dining tables, round pedestal tables, trestle tables,
 coffee tables (rectangular and round) and square side tables; their declared symmetry follows

@@ -1,4 +1,4 @@
-"""Training data from the simulator (DESIGN §5, §6): pose scans and scene graphs, sharded on disk.
+"""Training data from the simulator: pose scans and scene graphs, sharded on disk.
 
 :mod:`sim.datasets.pose` and :mod:`sim.datasets.scene` document their shard formats;
 :mod:`sim.datasets.shards` the manifest, resuming and the readers (``iter_shards``,

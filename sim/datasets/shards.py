@@ -1,4 +1,4 @@
-"""Sharded, seeded, resumable datasets on disk: the manifest and the build loop (DESIGN §5, §6).
+"""Sharded, seeded, resumable datasets on disk: the manifest and the build loop.
 
 A dataset is a directory::
 

@@ -1,4 +1,4 @@
-"""Scanning a simulated room like the robot does, for training data (DESIGN §6; paper §4.2, §6.1).
+"""Scanning a simulated room like the robot does, for training data (paper §4.2, §6.1).
 
 A :class:`ScanRoom` is one generated room loaded for fast scanning: the world's meshes in an
 Open3D raycaster (depth + ground-truth ids, no colour), the robot's reachable free space (the

@@ -12,11 +12,11 @@ presets add theirs, suffixed with their name, once their weights exist):
   first network call of the process, right after loading the weights; target <= 1000);
 - ``obb_iou_<preset>``: mean exact IoU (:func:`common.relations.gravity_box_iou`) of the estimated
   OBB with the GT complete-shape OBB over the held-out scans;
-- ``rot_err_deg_<preset>``: mean rotation error, degrees (RE x 100, DESIGN §7, modulo the model's
+- ``rot_err_deg_<preset>``: mean rotation error, degrees (RE x 100, docs/metrics.md, modulo the model's
   symmetry), with ``rot_err_deg_median_<preset>`` and ``rot_acc20_<preset>`` (share within 20°);
 - ``relate_ms_<preset>``: median wall time of one relate call on 20 objects and 8 walls (the
   noisy boxes of the first test graph with 8 walls and >= 20 objects);
-- ``pa_before_relate`` and ``pa_after_relate_<preset>``: PA (DESIGN §7: TE, RE, SE <= 0.2, objects
+- ``pa_before_relate`` and ``pa_after_relate_<preset>``: PA (docs/metrics.md: TE, RE, SE <= 0.2, objects
   paired by identity, so no matching error) of the noisy boxes of the test graphs before and
   after the relate call; the noisy boxes keep their GT facing (``front_known``) and carry the
   classical shape feature (the occupancy descriptor of the graph's partial cloud in the noisy box,
@@ -136,7 +136,7 @@ def graph_inputs(graph: dict[str, np.ndarray]) -> tuple[list[GraphObject], Layou
 
 
 def pose_accuracy(predicted: list[OBB], truth: list[OBB], symmetries: list[str]) -> float:
-    """PA of boxes against GT boxes paired by index (DESIGN §7 thresholds; categories are given)."""
+    """PA of boxes against GT boxes paired by index (docs/metrics.md thresholds; categories are given)."""
     threshold = MetricsConfig().pose_threshold
     correct = [max(translation_error(p.center, g.center), rotation_error(p.matrix, g.matrix, s),
                    scale_error(p.extents, g.extents)) <= threshold

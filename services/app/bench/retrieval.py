@@ -11,7 +11,7 @@ every available preset (``classical``; ``learned`` and ``no-geo`` once weights e
 
 - ``top1_category_acc_<preset>`` / ``top1_model_acc_<preset>``: share of scans whose retrieved
   model has the GT category / is the GT model (retrieval searches the whole catalog);
-- ``chamfer_<preset>`` (mean) and ``chamfer_median_<preset>``: DESIGN §7's chamfer distance (m²,
+- ``chamfer_<preset>`` (mean) and ``chamfer_median_<preset>``: the chamfer distance of docs/metrics.md (m²,
   10k surface samples each) between the retrieved model at its estimated placement and the GT
   model at the GT pose; ``re_acc20_<preset>``: share with RE <= 0.2 (modulo symmetry);
 - ``top1_category_acc_<preset>_no_prior``: the same without the category vote (shape alone);
@@ -44,7 +44,7 @@ from sim.metrics import chamfer_distance, rotation_error
 BATCH = 20
 """Objects per timed retrieve call."""
 CHAMFER_SAMPLES = 10000
-"""Surface samples per model in the chamfer distance (DESIGN §7)."""
+"""Surface samples per model in the chamfer distance (docs/metrics.md)."""
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The ``recompose`` command line (DESIGN §5): one typer app, one module per command group.
+"""The ``recompose`` command line: one typer app, one module per command group.
 
 Each module under ``services/app/cli/`` defines its commands on a typer app; this file mounts them.
 Heavy libraries (torch, open3d) are imported inside commands, never at start-up.

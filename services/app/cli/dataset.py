@@ -1,6 +1,6 @@
 """``recompose dataset build pose|scene`` and ``recompose dataset info``: training data from the simulator.
 
-DESIGN §5: ``recompose dataset build pose|scene --out DIR --n N`` (seeded, resumable, sharded);
+``recompose dataset build pose|scene --out DIR --n N`` (seeded, resumable, sharded);
 ``--split test`` builds held-out data from test-split rooms; ``--catalog`` picks a catalog
 directory (used as built when it holds one, else the default catalog is built there). The shard
 formats are documented in :mod:`sim.datasets.pose` and :mod:`sim.datasets.scene`.

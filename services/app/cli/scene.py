@@ -1,6 +1,6 @@
 """``recompose scene generate``: a procedural room as a SceneSpec, with an optional top-down preview.
 
-DESIGN §5: ``recompose scene generate --seed N --out F.json [--preview F.png]``; ``--split``
+``recompose scene generate --seed N --out F.json [--preview F.png]``; ``--split``
 picks the catalog variants (test for evaluation rooms, train for training rooms) and
 ``--catalog`` a catalog directory: used as built when it holds one, else the default catalog is
 built there (``sim.catalog.ensure_catalog``); without it, the default catalog is ensured.

@@ -1,4 +1,4 @@
-"""recomposition.json (DESIGN §5), recompositions.jsonl lines, scene.glb and topdown.png."""
+"""recomposition.json (docs/conventions.md), recompositions.jsonl lines, scene.glb and topdown.png."""
 
 from __future__ import annotations
 

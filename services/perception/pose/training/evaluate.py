@@ -2,9 +2,10 @@
 
 Used while training (the progress bar and the model card) and by the perception benchmark. The
 IoU is the exact volume IoU of gravity-aligned boxes (``common.relations.gravity_box_iou``; the
-network's boxes are, with the default ``gravity_aligned`` heading); the rotation error is DESIGN §7's
-RE in degrees: the angle between the rotated x-axes (so the front counts), minimised over the
-GT model's symmetries about z, the angle between z-axes for bodies of revolution.
+network's boxes are, with the default ``gravity_aligned`` heading); the rotation error is the
+RE of docs/metrics.md in degrees: the angle between the rotated x-axes (so the front counts),
+minimised over the GT model's symmetries about z, the angle between z-axes for bodies of
+revolution.
 """
 
 from __future__ import annotations

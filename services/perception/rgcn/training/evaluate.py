@@ -1,4 +1,4 @@
-"""Held-out figures of relation refinement: PA, overlap and floating (paper §6.2 metrics, DESIGN §7).
+"""Held-out figures of relation refinement: PA, overlap and floating (paper §6.2 metrics; docs/metrics.md).
 
 For a room whose input boxes were refined (by the RGCN, the classical optimisation or not at all)
 and whose ground-truth boxes are known object by object:

@@ -1,4 +1,4 @@
-"""The RGCN model card: what the shipped weights were trained on and how well they do (DESIGN §2).
+"""The RGCN model card: what the shipped weights were trained on and how well they do.
 
 Written by ``recompose train rgcn`` beside the weights file as ``RGCN_MODEL_CARD.md``, from the
 training record stored in the weights' metadata, so the card and the weights cannot disagree.
