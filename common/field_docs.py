@@ -73,8 +73,10 @@ def module_docstrings(module: types.ModuleType) -> dict[str, str]:
 
 
 def one_line(text: str) -> str:
-    """``text`` on one line, safe inside a markdown table cell."""
-    return " ".join(text.split()).replace("|", "\\|")
+    """``text`` on one line, safe inside a markdown table cell (pipes escaped, and ``<`` outside
+    code spans, so that ``<catalog root>`` is not taken for an HTML tag)."""
+    parts = re.split(r"(`+[^`]*`+)", " ".join(text.split()))
+    return "".join(part if part.startswith("`") else part.replace("<", "&lt;") for part in parts).replace("|", "\\|")
 
 
 def type_name(hint: Any) -> str:

@@ -67,6 +67,7 @@ def test_module_docstrings_of_constants():
 
 def test_one_line_joins_and_escapes():
     assert one_line("Names |\n   with a pipe.") == "Names \\| with a pipe."
+    assert one_line("In <root>/state (``<root>`` is `x<y`)") == "In &lt;root>/state (``<root>`` is `x<y`)"
 
 
 @pytest.mark.parametrize(("hint", "words"), [
