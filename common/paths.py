@@ -35,7 +35,7 @@ def datasets_dir() -> Path:
 
 
 def train_dir(network: str) -> Path:
-    """Checkpoints and runs of one network's training: ``<cache>/train/<network>``."""
+    """One network's training runs, a directory each (``recompose train``): ``<cache>/train/<network>``."""
     return cache_root() / "train" / network
 
 

@@ -5,7 +5,7 @@ the gradient norm, and are seeded, resumable and budgeted: a run takes steps unt
 or its time budget is spent (a resumed run counts its earlier time), measures held-out figures
 every few steps, and writes an atomic checkpoint (a partial file, then a rename) every few
 minutes holding the network, the optimiser, the step, the elapsed time and the history. A
-checkpoint resumes only a run of the same network and loss.
+checkpoint resumes only a run of the same network and loss; its step count and budget may change.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import torch
+
+from common.training_runs import CheckpointMismatch, TrainingReporter
 
 
 @dataclass
@@ -41,10 +43,6 @@ class RunConfig(Protocol):
     budget_s: float
     eval_every: int
     checkpoint_every_s: float
-
-
-Reporter = Callable[[int, int, dict[str, float]], None]
-"""``report(step, total_steps, figures)``: called after every step (losses and the latest held-out figures)."""
 
 
 def warmup_cosine_rate(step: int, steps: int, config: OptimiserConfig, least_progress: float = 0.0) -> float:
@@ -106,12 +104,13 @@ class ResumableRun:
         partial.replace(self.checkpoint_path)
 
     def resume(self) -> bool:
-        """Load the checkpoint if there is one of this network and loss; True if loaded."""
+        """Load the checkpoint if there is one (CheckpointMismatch unless of this network and loss); True if loaded."""
         if not self.checkpoint_path.is_file():
             return False
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
         if any(state[key] != value for key, value in self.identity.items()):
-            raise ValueError(f"{self.checkpoint_path} holds another network or loss; use another work dir")
+            raise CheckpointMismatch(f"{self.checkpoint_path} holds a run of another network or loss; "
+                                     "start over (--fresh) or train in another run directory")
         self.network.load_state_dict(state[self.network_key])
         self.optimiser.load_state_dict(state["optimiser"])
         self.step, self.elapsed_s, self.history = state["step"], state["elapsed_s"], state["history"]
@@ -120,14 +119,16 @@ class ResumableRun:
 
     def train(self, config: RunConfig, learning_rate: Callable[[int, float], float],
               train_step: Callable[[], dict[str, float]], held_out: Callable[[], dict[str, float]],
-              report: Reporter | None = None, after_checkpoint: Callable[[], None] | None = None) -> None:
+              report: TrainingReporter | None = None, after_checkpoint: Callable[[], None] | None = None) -> None:
         """Take steps until ``config.steps`` or ``config.budget_s`` is spent, checkpointing as it goes.
 
         Before each step the rate is ``learning_rate(step, elapsed_s)``; ``train_step()`` takes the
         step and returns its figures. Every ``eval_every`` steps and at the last one, the
-        ``held_out()`` figures join them (prefixed ``held_out_``) and the history records them.
+        ``held_out()`` figures join them (prefixed ``held_out_``), the history records them and
+        ``report`` hears of the evaluation; it hears of every step.
         ``after_checkpoint()`` runs after each timed checkpoint; the final one is the caller's.
         """
+        report = report or TrainingReporter()
         # a resumed run reports its latest held-out figures until the next evaluation (not their step)
         figures = {k: v for k, v in (self.history[-1] if self.history else {}).items() if k not in ("step", "elapsed_s")}
         last_checkpoint, started = time.monotonic(), time.monotonic() - self.elapsed_s
@@ -140,8 +141,8 @@ class ResumableRun:
             if self.step % config.eval_every == 0 or self.step == config.steps:
                 figures.update({f"held_out_{k}": v for k, v in held_out().items()})
                 self.history.append(self.history_entry(figures))
-            if report:
-                report(self.step, config.steps, figures)
+                report.evaluation(self.step, config.steps, figures)
+            report.step(self.step, config.steps, figures)
             if time.monotonic() - last_checkpoint >= config.checkpoint_every_s:
                 self.save_checkpoint()
                 last_checkpoint = time.monotonic()

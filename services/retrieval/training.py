@@ -10,11 +10,12 @@ train-split catalog models (DESIGN §6: test-split models are never scanned for 
 - a turn contrast, weighted by ``turn_weight``: the same scan under a wrong yaw hypothesis must
   lie farther from its model than under the right one (inference compares the four turns).
 
-Adam with a warm-up and cosine decay, seeded; a checkpoint every ``checkpoint_every`` steps
-holds the networks, the optimiser, the step and the random state, so a stopped run resumes
-where it stopped and ends with the same weights. Held-out figures — top-1 category and model
-of the embedding over the whole catalog, IoU of the decoded occupancy — are computed on scans
-from rooms kept out of training, and, when given, on scans of test-split models.
+Adam with a warm-up and cosine decay, seeded; a checkpoint every ``checkpoint_every`` steps in
+the run directory holds the networks, the optimiser, the step and the random state, so a stopped
+run resumes where it stopped and ends with the same weights (a run may also resume with more
+steps). Held-out figures — top-1 category and model of the embedding over the whole catalog, IoU
+of the decoded occupancy — are computed on scans from rooms kept out of training, and, when
+given, on scans of test-split models. :func:`export` writes the weights and their model card.
 """
 
 from __future__ import annotations
@@ -28,10 +29,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from rich.progress import Progress
 from torch.nn import functional
 
-from common.progress import progress_columns
+from common.training_runs import CHECKPOINT_FILE, CheckpointMismatch, TrainingReporter
 from services.retrieval.model_bank import ModelBank
 from services.retrieval.networks import NetworkConfig, RetrievalNetwork
 from services.retrieval.training_data import (
@@ -45,7 +45,7 @@ from services.retrieval.training_data import (
 )
 from services.retrieval.weights import save_weights
 
-CHECKPOINT_FILE = "retrieval-last.pt"
+CARD_FILE = "MODEL_CARD.md"
 
 
 @dataclass
@@ -189,6 +189,11 @@ def split_by_room(scans: ScanSet, fraction: float, seed: int) -> tuple[ScanSet, 
     return scans.subset(np.flatnonzero(~held)), scans.subset(np.flatnonzero(held))
 
 
+def _resumed_settings(config_json: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint's config must share with a run to resume it: everything but the step count."""
+    return {name: value for name, value in config_json.items() if name != "steps"}
+
+
 def _learning_rate(step: int, config: TrainConfig) -> float:
     if step < config.warmup_steps:
         return config.learning_rate * (step + 1) / config.warmup_steps
@@ -213,10 +218,12 @@ class TrainResult:
     """torch CPU threads of the last run."""
 
 
-def train(scans: ScanSet, bank: ModelBank, config: TrainConfig, checkpoint_dir: Path,
-          test_scans: ScanSet | None = None, show_progress: bool = True, threads: int = 2) -> TrainResult:
-    """Train (or resume from ``checkpoint_dir``) the retrieval networks on ``scans`` with ``threads``
-    torch CPU threads (a run may resume with another count: results do not depend on it)."""
+def train(scans: ScanSet, bank: ModelBank, config: TrainConfig, run_dir: Path, test_scans: ScanSet | None = None,
+          threads: int = 2, resume: bool = True, report: TrainingReporter | None = None) -> TrainResult:
+    """Train the retrieval networks on ``scans``, resuming from the checkpoint in ``run_dir`` when
+    ``resume`` and there is one, with ``threads`` torch CPU threads (a run may resume with another
+    count: results do not depend on it)."""
+    report = report or TrainingReporter()
     torch.set_num_threads(threads)
     train_models = np.flatnonzero(np.array(bank.splits) == "train")
     if not np.isin(scans.model, train_models).all():
@@ -227,52 +234,50 @@ def train(scans: ScanSet, bank: ModelBank, config: TrainConfig, checkpoint_dir: 
     optimiser = torch.optim.Adam(network.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     generator = torch.Generator().manual_seed(config.seed)
     state = {"step": 0, "train_s": 0.0, "loss": float("nan"), "figures": {}}
-    checkpoint = Path(checkpoint_dir) / CHECKPOINT_FILE
-    if checkpoint.is_file():
+    checkpoint = Path(run_dir) / CHECKPOINT_FILE
+    if resume and checkpoint.is_file():
         saved = torch.load(checkpoint, weights_only=False)
-        if saved["config"] != config.to_json() or saved["catalog_hash"] != bank.catalog_hash:
-            raise ValueError(f"{checkpoint} was made with another config or catalog; remove it or use another directory")
+        if (_resumed_settings(saved["config"]) != _resumed_settings(config.to_json())
+                or saved["catalog_hash"] != bank.catalog_hash):
+            raise CheckpointMismatch(f"{checkpoint} holds a run of another config or catalog; "
+                                     "start over (--fresh) or train in another run directory")
         network.load_state_dict(saved["network"])
         optimiser.load_state_dict(saved["optimiser"])
         generator.set_state(saved["generator"])
         state = saved["state"]
-    with Progress(*progress_columns("[bold]retrieval", "figures"), disable=not show_progress) as progress:
-        task = progress.add_task("train", total=config.steps, completed=state["step"], figures="")
-        while state["step"] < config.steps:
-            started = time.perf_counter()
-            network.train()
-            for group in optimiser.param_groups:
-                group["lr"] = _learning_rate(state["step"], config)
-            rows = torch.randint(len(training_scans), (config.batch_size,), generator=generator).numpy()
-            batch = make_batch(training_scans, rows, bank, config.network.points, config.network.resolution,
-                               generator, config.augment)
-            latent = network.encode_scans(batch.unit_points, batch.log_extents)
-            contrasted, targets = contrast_set(batch.model.numpy(), train_models, config.contrast_models, generator)
-            model_embeddings = network.encode_models(*model_inputs(bank, contrasted, config.network.points, generator))
-            scan_embeddings = network.embed(latent)
-            contrastive = info_nce(scan_embeddings, model_embeddings, targets, config.temperature)
-            turn = turn_contrast(network, batch, scan_embeddings, model_embeddings[targets], bank, generator,
-                                 config.temperature)
-            occupancy = functional.binary_cross_entropy_with_logits(network.decode(latent, batch.unit_points),
-                                                                    batch.target_occupancy)
-            loss = contrastive + config.occupancy_weight * occupancy + config.turn_weight * turn
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-            state["step"] += 1
-            state["train_s"] += time.perf_counter() - started
-            state["loss"] = float(loss.detach())
-            if state["step"] % config.eval_every == 0 or state["step"] == config.steps:
-                state["figures"] = evaluate(network, held_out, bank, seed=config.seed)
-                if show_progress:
-                    progress.console.print(f"step {state['step']}: loss {state['loss']:.3f}, held-out {state['figures']}, "
-                                           f"{state['train_s'] / 60:.1f} min")
-            if state["step"] % config.checkpoint_every == 0 or state["step"] == config.steps:
-                _save_checkpoint(checkpoint, network, optimiser, generator, state, config, bank.catalog_hash)
-            figures = state["figures"]
-            progress.update(task, completed=state["step"], figures=(
-                f"loss {state['loss']:.3f}  held-out top-1 cat {figures.get('top1_category', float('nan')):.3f} "
-                f"model {figures.get('top1_model', float('nan')):.3f} turn {figures.get('turn', float('nan')):.3f} occ IoU {figures.get('occupancy_iou', float('nan')):.3f}"))
+    while state["step"] < config.steps:
+        started = time.perf_counter()
+        network.train()
+        for group in optimiser.param_groups:
+            group["lr"] = _learning_rate(state["step"], config)
+        rows = torch.randint(len(training_scans), (config.batch_size,), generator=generator).numpy()
+        batch = make_batch(training_scans, rows, bank, config.network.points, config.network.resolution,
+                           generator, config.augment)
+        latent = network.encode_scans(batch.unit_points, batch.log_extents)
+        contrasted, targets = contrast_set(batch.model.numpy(), train_models, config.contrast_models, generator)
+        model_embeddings = network.encode_models(*model_inputs(bank, contrasted, config.network.points, generator))
+        scan_embeddings = network.embed(latent)
+        contrastive = info_nce(scan_embeddings, model_embeddings, targets, config.temperature)
+        turn = turn_contrast(network, batch, scan_embeddings, model_embeddings[targets], bank, generator,
+                             config.temperature)
+        occupancy = functional.binary_cross_entropy_with_logits(network.decode(latent, batch.unit_points),
+                                                                batch.target_occupancy)
+        loss = contrastive + config.occupancy_weight * occupancy + config.turn_weight * turn
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        state["step"] += 1
+        state["train_s"] += time.perf_counter() - started
+        state["loss"] = float(loss.detach())
+        evaluated = state["step"] % config.eval_every == 0 or state["step"] == config.steps
+        if evaluated:
+            state["figures"] = evaluate(network, held_out, bank, seed=config.seed)
+        if state["step"] % config.checkpoint_every == 0 or state["step"] == config.steps:
+            _save_checkpoint(checkpoint, network, optimiser, generator, state, config, bank.catalog_hash)
+        figures = {"loss": state["loss"], **{f"held_out_{name}": value for name, value in state["figures"].items()}}
+        if evaluated:
+            report.evaluation(state["step"], config.steps, figures)
+        report.step(state["step"], config.steps, figures)
     test_figures = evaluate(network, test_scans, bank, seed=config.seed) if test_scans is not None else None
     network.eval()
     return TrainResult(network=network, steps=state["step"], train_s=state["train_s"], held_out=state["figures"],
@@ -298,19 +303,21 @@ def export(result: TrainResult, config: TrainConfig, bank: ModelBank, weights_pa
                 "parameters": parameters, "final_loss": result.final_loss, "held_out": result.held_out,
                 "test_split": result.test_split, "data": data, "config": config.to_json()}
     save_weights(weights_path, result.network, metadata)
-    (Path(weights_path).parent / "MODEL_CARD.md").write_text(model_card(metadata, Path(weights_path)))
+    (Path(weights_path).parent / CARD_FILE).write_text(model_card(metadata, Path(weights_path)))
     return metadata
+
+
+def figures_text(values: dict[str, float] | None) -> str:
+    """``top1_model 0.812, ..., scans 240``: held-out figures as text (``not measured`` when there are none)."""
+    if not values:
+        return "not measured"
+    return ", ".join(f"{name} {value:.3f}" if isinstance(value, float) else f"{name} {value}"
+                     for name, value in values.items())
 
 
 def model_card(metadata: dict[str, Any], weights_path: Path) -> str:
     """The model card text of exported weights."""
     from services.retrieval.weights import weights_hash
-
-    def figures(values: dict[str, float] | None) -> str:
-        if not values:
-            return "not measured"
-        return ", ".join(f"{name} {value:.3f}" if isinstance(value, float) else f"{name} {value}"
-                         for name, value in values.items())
 
     config = metadata["config"]
     return f"""# Retrieval networks (paper §4.4, Fig. 7)
@@ -328,8 +335,8 @@ decoder ({config['network']['resolution']}³ cells), trained jointly with InfoNC
 - Training: {metadata['steps']} steps of {config['batch_size']} scans, seed {config['seed']},
   {metadata['train_s'] / 60:.1f} min with {metadata['threads']} torch CPU thread(s); final loss {metadata['final_loss']:.3f}.
 - Held-out rooms (scans of train-split models from rooms never trained on, GT boxes):
-  {figures(metadata['held_out'])}.
-- Test-split models (scans of models never trained on, GT boxes): {figures(metadata['test_split'])}.
+  {figures_text(metadata['held_out'])}.
+- Test-split models (scans of models never trained on, GT boxes): {figures_text(metadata['test_split'])}.
 
 Top-1 figures are of the embedding alone over every catalog model; the full pipeline (top-k,
 decoded-occupancy matching, ICP) is measured by `recompose bench retrieval`.

@@ -7,6 +7,7 @@ import torch
 
 from common.catalog import CATEGORIES, SYMMETRIES
 from common.geometry import yaw_to_quat
+from common.training_runs import TrainingReporter
 from services.perception.pose.infer import read_weights
 from services.perception.pose.net import PoseNet
 from services.perception.pose.training.data import PreparedPoses, augment, prepare_shard
@@ -54,33 +55,51 @@ def make_dataset(root, box_scan, n: int, shard_size: int = 16):
                   {"categories": list(CATEGORIES), "symmetries": list(SYMMETRIES)}, make)
 
 
+class Recorder(TrainingReporter):
+    """The steps and the evaluations a training run reports."""
+
+    def __init__(self):
+        self.steps: list[int] = []
+        self.evaluations: list[tuple[int, dict[str, float]]] = []
+
+    def step(self, step: int, total: int, figures: dict[str, float]) -> None:
+        self.steps.append(step)
+
+    def evaluation(self, step: int, total: int, figures: dict[str, float]) -> None:
+        self.evaluations.append((step, dict(figures)))
+
+
 def test_training_is_resumable_and_writes_weights_and_card(tmp_path, box_scan, tiny_pose_configs):
     net_config, input_config = tiny_pose_configs
     make_dataset(tmp_path / "data", box_scan, 40)
-    weights = tmp_path / "weights" / "pose.pt"
 
     def config(steps: int) -> PoseTrainConfig:
-        return PoseTrainConfig(data_dir=tmp_path / "data", val_dir=None, weights=weights, work_dir=tmp_path / "work",
-                               cache_dir=tmp_path / "cache", steps=steps, batch_size=4, optimiser=OptimiserConfig(warmup_steps=2), eval_every=2,
-                               eval_samples=8, net=net_config, input=input_config)
+        return PoseTrainConfig(data_dir=tmp_path / "data", held_out_dir=None, run_dir=tmp_path / "run",
+                               cache_dir=tmp_path / "cache", steps=steps, batch_size=4,
+                               optimiser=OptimiserConfig(warmup_steps=2), eval_every=2, eval_samples=8, net=net_config,
+                               input=input_config)
 
-    reports = []
-    first = train_pose(config(3), report=lambda step, total, figures: reports.append((step, figures)))
-    assert [step for step, _ in reports] == [1, 2, 3]
-    assert "held_out_mean_iou" in reports[-1][1] and first["steps"] == 3 and not first["resumed"]
+    reports = Recorder()
+    first = train_pose(config(3), report=reports)
+    assert reports.steps == [1, 2, 3] and [step for step, _ in reports.evaluations] == [2, 3]
+    assert "held_out_mean_iou" in reports.evaluations[-1][1] and first["steps"] == 3 and not first["resumed"]
     assert first["held_out_samples"] == 4 and first["train_samples"] == 36  # a tenth held out
-    second = train_pose(config(5), resume=True)
+    second = train_pose(config(5))
     assert second["steps"] == 5 and second["resumed"]
     assert [entry["step"] for entry in second["history"]] == [2, 3, 4, 5]
+    weights = config(5).weights
+    assert weights == tmp_path / "run" / "pose.pt"
     payload = read_weights(weights)
     assert payload["catalog_hash"] == "beef" and payload["record"]["steps"] == 5
-    card = (weights.parent / CARD_FILE).read_text()
+    card = (tmp_path / "run" / CARD_FILE).read_text()
     assert "## pose.pt" in card and "`beef`" in card and "held-out" in card
+    again = train_pose(config(2), resume=False)
+    assert again["steps"] == 2 and not again["resumed"]
 
 
 def test_checkpoint_restores_the_batch_stream(tmp_path, tiny_pose_configs):
     net_config, input_config = tiny_pose_configs
-    config = PoseTrainConfig(work_dir=tmp_path, net=net_config, input=input_config)
+    config = PoseTrainConfig(run_dir=tmp_path, net=net_config, input=input_config)
     run = TrainingRun(config)
     run.rng.random(3)
     run.step = 7

@@ -46,7 +46,7 @@ def record(seed: int) -> SceneRecord:
 
 
 def small_config(tmp_path) -> RGCNTrainConfig:
-    return RGCNTrainConfig(work_dir=tmp_path, steps=30, batch_size=4,
+    return RGCNTrainConfig(run_dir=tmp_path, steps=30, batch_size=4,
                            optimiser=OptimiserConfig(learning_rate=3e-3, warmup_steps=2), variants_per_room=2,
                            refresh_per_step=1, eval_every=10,
                            network=RGCNConfig(graph=SceneGraphConfig(), hidden_dim=32, edge_dim=8, rounds=2))

@@ -127,4 +127,4 @@ def small_training(tiny_bank, scan_arrays, tmp_path_factory):
     config = TrainConfig(network=NetworkConfig(points=128, point_widths=(32, 64), latent_dim=32, decoder_width=128),
                          steps=100, batch_size=32, contrast_models=32, eval_every=100, checkpoint_every=100,
                          warmup_steps=20, learning_rate=3e-3)
-    return train(scans, tiny_bank, config, tmp_path_factory.mktemp("checkpoints"), show_progress=False), config
+    return train(scans, tiny_bank, config, tmp_path_factory.mktemp("checkpoints")), config

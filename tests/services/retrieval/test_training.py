@@ -45,7 +45,7 @@ def test_a_resumed_run_ends_with_the_same_weights(tiny_bank, scan_arrays, tmp_pa
     scans = ScanSet.from_arrays(scan_arrays("train", 2, 0), tiny_bank, 256, np.random.default_rng(0))
     config = TrainConfig(network=TINY, steps=8, batch_size=8, contrast_models=8, eval_every=4, checkpoint_every=4,
                          warmup_steps=2)
-    straight = train(scans, tiny_bank, config, tmp_path / "a", show_progress=False)
+    straight = train(scans, tiny_bank, config, tmp_path / "a")
     save = training._save_checkpoint
 
     def save_then_crash(*args, **kwargs):
@@ -54,21 +54,21 @@ def test_a_resumed_run_ends_with_the_same_weights(tiny_bank, scan_arrays, tmp_pa
 
     monkeypatch.setattr(training, "_save_checkpoint", save_then_crash)
     with pytest.raises(KeyboardInterrupt):
-        train(scans, tiny_bank, config, tmp_path / "b", show_progress=False)
+        train(scans, tiny_bank, config, tmp_path / "b")
     monkeypatch.setattr(training, "_save_checkpoint", save)
-    resumed = train(scans, tiny_bank, config, tmp_path / "b", show_progress=False)
+    resumed = train(scans, tiny_bank, config, tmp_path / "b")
     assert resumed.steps == 8
     for name, value in straight.network.state_dict().items():
         torch.testing.assert_close(resumed.network.state_dict()[name], value)
     other = TrainConfig(**{**config.__dict__, "learning_rate": 0.5})
     with pytest.raises(ValueError, match="another config"):
-        train(scans, tiny_bank, other, tmp_path / "b", show_progress=False)
+        train(scans, tiny_bank, other, tmp_path / "b")
 
 
 def test_training_refuses_test_split_scans(tiny_bank, scan_arrays, tmp_path):
     scans = ScanSet.from_arrays(scan_arrays("test", 1, 0), tiny_bank, 256, np.random.default_rng(0))
     with pytest.raises(ValueError, match="test-split"):
-        train(scans, tiny_bank, TrainConfig(network=TINY, steps=1), tmp_path, show_progress=False)
+        train(scans, tiny_bank, TrainConfig(network=TINY, steps=1), tmp_path)
 
 
 def test_a_short_training_learns_and_exports(small_training, tiny_bank, scan_arrays, tmp_path):

@@ -1,14 +1,17 @@
 """The model card of the shipped pose weights (``services/perception/weights/MODEL_CARD.md``).
 
 Written from the weights files themselves (their training records), so the card always says what
-the shipped files are: data, size, training time, held-out metrics, the catalog hash trained
-on, and how to retrain. ``recompose train pose`` refreshes it after every run.
+the files beside it are: data, size, training time, held-out metrics, the catalog hash trained
+on, and how to retrain. ``recompose train pose`` writes one into its run directory after every
+run, and with ``--install`` rewrites the package's from the installed files.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+
+from common.training_runs import write_atomically
 
 CARD_FILE = "MODEL_CARD.md"
 
@@ -39,13 +42,15 @@ _RETRAIN = """## How to retrain
 ```
 recompose dataset build pose --out DATA/pose_train --n 20000 --seed 0
 recompose dataset build pose --out DATA/pose_test --n 2000 --split test --seed 1
-recompose train pose --data DATA/pose_train --val DATA/pose_test                  # -> pose.pt
-recompose train pose --data DATA/pose_train --val DATA/pose_test --plain-chamfer  # -> pose_plain_chamfer.pt
+recompose train pose --data DATA/pose_train --held-out DATA/pose_test --install                  # -> pose.pt
+recompose train pose --data DATA/pose_train --held-out DATA/pose_test --plain-chamfer --install  # -> pose_plain_chamfer.pt
 ```
 
-Seeded; `--resume` continues from the last checkpoint (`--work`, every 3 min). The weights
-must be retrained when the catalog changes (the hash above); the service still loads them and
-logs the mismatch.
+Seeded. A run keeps its config, log, checkpoint (every 3 min), weights and card in its run
+directory (`--run-dir`, default `$RECOMPOSE_CACHE/train/pose[_plain_chamfer]/default`), resumes
+from the checkpoint there unless `--fresh`, and replaces the shipped file and this card only
+with `--install`. The weights must be retrained when the catalog changes (the hash above); the
+service still loads them and logs the mismatch.
 """
 
 
@@ -82,11 +87,13 @@ def _section(name: str, payload: dict[str, Any], size_bytes: int) -> str:
 
 
 def write_model_card(weights_dir: Path) -> Path:
-    """(Re)write ``weights_dir/MODEL_CARD.md`` from the pose weights files (pose*.pt) in it; returns its path."""
+    """(Re)write ``weights_dir/MODEL_CARD.md`` from the pose weights files (pose*.pt) in it; returns its path.
+
+    Atomically (a temporary file, then a rename): the card may be the package's own.
+    """
     from services.perception.pose.infer import read_weights
 
     sections = [_section(path.name, read_weights(path), path.stat().st_size)
                 for path in sorted(Path(weights_dir).glob("pose*.pt"))]
-    card = Path(weights_dir) / CARD_FILE
-    card.write_text("\n".join([_HEADER, *sections, _RETRAIN]))
-    return card
+    text = "\n".join([_HEADER, *sections, _RETRAIN])
+    return write_atomically(Path(weights_dir) / CARD_FILE, lambda path: path.write_text(text, encoding="utf-8"))

@@ -3,12 +3,12 @@
 Seeded (the model initialisation and the batch stream), resumable (an atomic checkpoint every
 few minutes holds the model, the optimiser, the batch stream's state and the elapsed time) and
 budgeted: it stops at ``steps`` or when the time budget is spent, whichever comes first, and
-writes the weights file with its training record (``pose.infer.save_weights``) and refreshes the
-model card. Held-out figures (OBB IoU, rotation error modulo symmetry) are measured every
-``eval_every`` steps on scans of test-split variants when a validation dataset is given, else on
-the last shard's worth of training samples kept out of training. With a validation set, shards
-that a still-running dataset build completes are taken in at each checkpoint (the shard format
-allows reading a dataset while it grows).
+writes into its run directory the weights file with its training record
+(``pose.infer.save_weights``) and the model card. Held-out figures (OBB IoU, rotation error
+modulo symmetry) are measured every ``eval_every`` steps on scans of test-split variants when a
+held-out dataset is given, else on the last shard's worth of training samples kept out of
+training. With a held-out dataset, shards that a still-running dataset build completes are taken
+in at each checkpoint (the shard format allows reading a dataset while it grows).
 """
 
 from __future__ import annotations
@@ -22,22 +22,15 @@ import numpy as np
 import torch
 
 from common.paths import datasets_dir, train_dir
-from services.perception.pose.infer import SHIPPED_POSE_WEIGHTS, save_weights
+from common.training_runs import CHECKPOINT_FILE, TrainingReporter
+from services.perception.pose.infer import PLAIN_CHAMFER_WEIGHTS, SHIPPED_POSE_WEIGHTS, save_weights
 from services.perception.pose.input import PoseInputConfig
 from services.perception.pose.net import PoseNet, PoseNetConfig, parameter_count
 from services.perception.pose.training.data import PreparedPoses, augment, batch_tensors, load_prepared
 from services.perception.pose.training.evaluate import evaluate_model
 from services.perception.pose.training.losses import PoseLossConfig, pose_loss
 from services.perception.pose.training.model_card import write_model_card
-from services.perception.training_run import (
-    OptimiserConfig,
-    Reporter,
-    ResumableRun,
-    clipped_step,
-    warmup_cosine_rate,
-)
-
-CHECKPOINT_FILE = "checkpoint.pt"
+from services.perception.training_run import OptimiserConfig, ResumableRun, clipped_step, warmup_cosine_rate
 
 
 @dataclass
@@ -46,12 +39,10 @@ class PoseTrainConfig:
 
     data_dir: Path = field(default_factory=lambda: datasets_dir() / "pose_train")
     """Pose dataset of train-split scans (``recompose dataset build pose``)."""
-    val_dir: Path | None = field(default_factory=lambda: datasets_dir() / "pose_test")
+    held_out_dir: Path | None = field(default_factory=lambda: datasets_dir() / "pose_test")
     """Pose dataset of test-split scans for the held-out figures (None or missing: hold out train samples)."""
-    weights: Path = SHIPPED_POSE_WEIGHTS
-    """Weights file written at the end."""
-    work_dir: Path = field(default_factory=lambda: train_dir("pose"))
-    """Checkpoint directory of this run."""
+    run_dir: Path = field(default_factory=lambda: train_dir("pose") / "default")
+    """Run directory: the checkpoint, then the weights (:attr:`weights`) and the model card."""
     cache_dir: Path = field(default_factory=lambda: train_dir("pose_prepared"))
     """Prepared (normalised, FPS-sampled) shards, shared by runs with the same input config."""
     steps: int = 2000
@@ -79,6 +70,16 @@ class PoseTrainConfig:
     input: PoseInputConfig = field(default_factory=PoseInputConfig)
     """How clouds become network inputs."""
 
+    @property
+    def variant(self) -> str:
+        """``pose`` (Eq. 2 weighted chamfer) or ``pose_plain_chamfer`` (the no-pose-weight ablation)."""
+        return (SHIPPED_POSE_WEIGHTS if self.loss.pose_weighted_chamfer else PLAIN_CHAMFER_WEIGHTS).stem
+
+    @property
+    def weights(self) -> Path:
+        """The weights file the run writes: ``run_dir/<variant>.pt``, the name the package ships it under."""
+        return self.run_dir / f"{self.variant}.pt"
+
 
 def learning_rate_at(step: int, elapsed_s: float, config: PoseTrainConfig) -> float:
     """Warm-up, then cosine decay over the run's progress: its share of the steps or of the budget.
@@ -89,11 +90,11 @@ def learning_rate_at(step: int, elapsed_s: float, config: PoseTrainConfig) -> fl
     return warmup_cosine_rate(step, config.steps, config.optimiser, least_progress=elapsed_s / config.budget_s)
 
 
-def split_samples(train: PreparedPoses, val: PreparedPoses | None, config: PoseTrainConfig,
+def split_samples(train: PreparedPoses, held_out: PreparedPoses | None, config: PoseTrainConfig,
                   rng: np.random.Generator) -> tuple[PreparedPoses, PreparedPoses]:
-    """(training samples, held-out samples): the validation set, else a slice kept out of training."""
-    if val is not None:
-        return train, val.subset(rng.permutation(len(val))[:config.eval_samples])
+    """(training samples, held-out samples): the held-out set, else a slice kept out of training."""
+    if held_out is not None:
+        return train, held_out.subset(rng.permutation(len(held_out))[:config.eval_samples])
     held = min(config.eval_samples, len(train) // 10)
     if held < 1:
         raise ValueError(f"expected at least 10 training samples to hold some out, got {len(train)}")
@@ -115,7 +116,7 @@ class TrainingRun(ResumableRun):
 
     def __init__(self, config: PoseTrainConfig):
         torch.manual_seed(config.seed)
-        super().__init__(PoseNet(config.net), config.optimiser, config.work_dir / CHECKPOINT_FILE, network_key="model",
+        super().__init__(PoseNet(config.net), config.optimiser, config.run_dir / CHECKPOINT_FILE, network_key="model",
                          identity={"net": asdict(config.net),
                                    "pose_weighted_chamfer": config.loss.pose_weighted_chamfer})
         self.rng = np.random.default_rng(config.seed)
@@ -128,9 +129,10 @@ class TrainingRun(ResumableRun):
         self.rng.bit_generator.state = state["rng"]
 
 
-def train_pose(config: PoseTrainConfig, resume: bool = False, report: Reporter | None = None,
+def train_pose(config: PoseTrainConfig, resume: bool = True, report: TrainingReporter | None = None,
                on_data: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Train (or resume) and write the weights; returns the training record.
+    """Train, resuming from the run directory's checkpoint when ``resume`` and there is one, then
+    write the weights and the model card there; returns the training record.
 
     ``on_data(done, total)`` reports shard preparation.
     """
@@ -139,11 +141,11 @@ def train_pose(config: PoseTrainConfig, resume: bool = False, report: Reporter |
     torch.set_num_threads(config.threads)
     shards_loaded = len(completed_shards(config.data_dir))
     train = load_prepared(config.data_dir, config.input, config.cache_dir, on_data)
-    has_val = config.val_dir is not None and (config.val_dir / "manifest.json").is_file()
-    val = load_prepared(config.val_dir, config.input, config.cache_dir, on_data) if has_val else None
+    has_held_out = config.held_out_dir is not None and (config.held_out_dir / "manifest.json").is_file()
+    held_out_set = load_prepared(config.held_out_dir, config.input, config.cache_dir, on_data) if has_held_out else None
     run = TrainingRun(config)
     resumed = resume and run.resume()
-    train, held_out = split_samples(train, val, config, np.random.default_rng(config.seed + 1))
+    train, held_out = split_samples(train, held_out_set, config, np.random.default_rng(config.seed + 1))
     samples_at_start = len(train)
 
     def take_step() -> dict[str, float]:
@@ -153,7 +155,7 @@ def train_pose(config: PoseTrainConfig, resume: bool = False, report: Reporter |
 
     def take_in_new_shards() -> None:
         nonlocal train, shards_loaded
-        if has_val and len(completed_shards(config.data_dir)) > shards_loaded:
+        if has_held_out and len(completed_shards(config.data_dir)) > shards_loaded:
             train = load_prepared(config.data_dir, config.input, config.cache_dir)
             shards_loaded = len(completed_shards(config.data_dir))
 
@@ -164,7 +166,8 @@ def train_pose(config: PoseTrainConfig, resume: bool = False, report: Reporter |
     manifest = read_manifest(config.data_dir)
     record = {
         "data": str(config.data_dir), "train_samples": len(train), "train_samples_at_start": samples_at_start,
-        "held_out": str(config.val_dir) if has_val else "last training samples", "held_out_samples": len(held_out),
+        "held_out": str(config.held_out_dir) if has_held_out else "last training samples",
+        "held_out_samples": len(held_out),
         "steps": run.step, "batch_size": config.batch_size, "train_time_s": round(run.elapsed_s, 1),
         "threads": config.threads, "seed": config.seed, "resumed": resumed,
         "parameters": parameter_count(run.network), "held_out_metrics": final,
@@ -173,5 +176,5 @@ def train_pose(config: PoseTrainConfig, resume: bool = False, report: Reporter |
         "history": run.history, "torch": str(torch.__version__),
     }
     save_weights(config.weights, run.network, config.input, str(manifest["parameters"]["catalog_hash"]), record)
-    write_model_card(config.weights.parent)
+    write_model_card(config.run_dir)
     return record

@@ -10,13 +10,12 @@ every batch afresh (a resumed run redraws its bank from the seed and the step: t
 distribution, not the same samples). Held-out figures (PA, overlap, floating of
 :mod:`services.perception.rgcn.training.evaluate`) are measured every ``eval_every`` steps on test-split rooms
 with the dataset's stored noisy boxes; at the end the same rooms are refined by the classical
-optimisation too, and the weights file and model card record both.
+optimisation too, and the weights file and model card, written into the run directory, record both.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ import torch
 
 from common.catalog import CATEGORIES
 from common.paths import datasets_dir, train_dir
+from common.training_runs import CHECKPOINT_FILE, TrainingReporter
 from services.perception.rgcn.infer import SHIPPED_RGCN_WEIGHTS, save_rgcn
 from services.perception.rgcn.net import RGCN, RGCNConfig, parameter_count
 from services.perception.rgcn.scene_graph import collate
@@ -39,15 +39,7 @@ from services.perception.rgcn.training.data import (
 )
 from services.perception.rgcn.training.evaluate import RoomBoxes, RoomTruth, refinement_figures
 from services.perception.rgcn.training.losses import SceneLossConfig, scene_loss
-from services.perception.training_run import (
-    OptimiserConfig,
-    Reporter,
-    ResumableRun,
-    clipped_step,
-    warmup_cosine_rate,
-)
-
-CHECKPOINT_FILE = "rgcn_checkpoint.pt"
+from services.perception.training_run import OptimiserConfig, ResumableRun, clipped_step, warmup_cosine_rate
 
 
 @dataclass
@@ -58,10 +50,8 @@ class RGCNTrainConfig:
     """Scene-graph dataset of train-split rooms (``recompose dataset build scene``)."""
     held_out_dir: Path = field(default_factory=lambda: datasets_dir() / "scene_test")
     """Scene-graph dataset of test-split rooms for the held-out figures."""
-    weights: Path = SHIPPED_RGCN_WEIGHTS
-    """Weights file written at the end (the model card goes beside it)."""
-    work_dir: Path = field(default_factory=lambda: train_dir("rgcn"))
-    """Checkpoint directory of this run."""
+    run_dir: Path = field(default_factory=lambda: train_dir("rgcn") / "default")
+    """Run directory: the checkpoint, then the weights (:attr:`weights`) and the model card."""
     steps: int = 1500
     """Optimiser steps."""
     batch_size: int = 16
@@ -92,6 +82,11 @@ class RGCNTrainConfig:
     """Eq. 4 weights and the corner data term."""
     sample: SampleConfig = field(default_factory=SampleConfig)
     """Box noise and augmentation of the training samples."""
+
+    @property
+    def weights(self) -> Path:
+        """The weights file the run writes: ``run_dir/rgcn.pt``, the name the package ships it under."""
+        return self.run_dir / SHIPPED_RGCN_WEIGHTS.name
 
 
 def learning_rate_at(step: int, config: RGCNTrainConfig) -> float:
@@ -196,7 +191,7 @@ class TrainingRun(ResumableRun):
 
     def __init__(self, config: RGCNTrainConfig):
         torch.manual_seed(config.seed)
-        super().__init__(RGCN(config.network), config.optimiser, config.work_dir / CHECKPOINT_FILE,
+        super().__init__(RGCN(config.network), config.optimiser, config.run_dir / CHECKPOINT_FILE,
                          network_key="network",
                          identity={"config": config.network.to_json(), "loss": asdict(config.loss)})
 
@@ -205,12 +200,13 @@ class TrainingRun(ResumableRun):
         return {"step": self.step, "elapsed_s": round(self.elapsed_s, 1), **figures}
 
 
-def train_rgcn(config: RGCNTrainConfig, resume: bool = False, report: Reporter | None = None,
-               on_status: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Train (or resume), write the weights and the model card; returns the training record."""
+def train_rgcn(config: RGCNTrainConfig, resume: bool = True,
+               report: TrainingReporter | None = None) -> dict[str, Any]:
+    """Train, resuming from the run directory's checkpoint when ``resume`` and there is one, then
+    write the weights and the model card there; returns the training record."""
     from services.perception.rgcn.training.model_card import write_rgcn_model_card
 
-    status = on_status or (lambda message: None)
+    report = report or TrainingReporter()
     torch.set_num_threads(config.threads)
     records, manifest = load_scene_records(config.data_dir, config.max_rooms)
     held_records, held_manifest = load_scene_records(config.held_out_dir, config.eval_rooms)
@@ -219,7 +215,7 @@ def train_rgcn(config: RGCNTrainConfig, resume: bool = False, report: Reporter |
     held_out = [held_out_sample(r, config.sample, config.network.graph, config.loss) for r in held_records]
     run = TrainingRun(config)
     resumed = resume and run.resume()
-    status(f"drawing the sample bank: {len(records)} rooms x {config.variants_per_room}")
+    report.status(f"drawing the sample bank: {len(records)} rooms x {config.variants_per_room}")
     bank = SampleBank(records, config, np.random.default_rng([config.seed, run.step]))
     before = refinement_figures([(input_boxes(s), room_truth(s)) for s in held_out])
 
@@ -231,7 +227,7 @@ def train_rgcn(config: RGCNTrainConfig, resume: bool = False, report: Reporter |
     run.train(config, lambda step, elapsed_s: learning_rate_at(step, config), take_step,
               lambda: held_out_figures(run.network, held_out), report)
     run.save_checkpoint()
-    status("held-out figures: network, then the classical optimisation")
+    report.status("held-out figures: network, then the classical optimisation")
     after = held_out_figures(run.network, held_out)
     classical = classical_figures(held_out, held_records)
     record = {
