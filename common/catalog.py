@@ -6,15 +6,23 @@ is how everything else reads it: the simulator (meshes), retrieval (category lis
 samples), metrics (symmetries, surface samples) and the segmentation error model (confusable
 categories). It imports neither ``sim`` nor torch nor open3d, so services stay lean.
 
-On disk: ``<root>/index.json`` holds the catalog hash (generator version + build parameters), the
-build parameters and one entry per model; ``<root>/meshes/<id>.ply`` holds each model as one
-watertight mesh in the canonical frame (DESIGN §3: centred at its bounding-box centre, +z up,
-front toward -y, metres).
+On disk: ``<root>/index.json`` holds the catalog hash, the build key, the build parameters and
+one entry per model; ``<root>/meshes/<id>.ply`` holds each model as one watertight mesh in the
+canonical frame (centred at its bounding-box centre, +z up, front toward -y, metres).
+
+The catalog hash is the catalog's identity: a hash of the build parameters and, per model in
+catalog order, its id, split, symmetry and mesh digest (:func:`mesh_digest`: vertices rounded to
+MESH_GRID_M, faces in their stored order). Weights record it and the services compare it, so a
+catalog whose meshes differ (say, built by another manifold3d) has another hash even when its
+parameters are the same. The build key (generator version, parameters, mesh-library versions)
+only decides whether a cached catalog must be rebuilt (``sim.catalog.ensure_catalog``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -53,12 +61,55 @@ SPLITS: tuple[str, ...] = ("train", "test")
 INDEX_FILE = "index.json"
 """Name of the catalog index inside its root."""
 
-INDEX_VERSION = 1
-"""Layout version of index.json."""
+INDEX_VERSION = 2
+"""Layout version of index.json (2: the hash covers the meshes; entries carry mesh digests)."""
+
+MESH_GRID_M = 1e-5
+"""Grid the mesh digest rounds vertex coordinates to, metres. Far finer than anything downstream
+sees (1 cm fusion voxels, 1 mm depth noise), far coarser than the float32 the PLY files keep
+(~1e-7 m at 1 m): a moved vertex changes the digest, a last-bit difference only where a
+coordinate lies within that bit of a cell boundary."""
+
+HASH_DIGITS = 16
+"""Hex digits kept of the SHA-256 of the catalog hash and the mesh digests."""
 
 
 class CatalogNotFound(FileNotFoundError):
     """No catalog index under the given root."""
+
+
+class CatalogOutdated(ValueError):
+    """A catalog index of another layout version: the catalog must be rebuilt."""
+
+
+def mesh_digest(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """Digest (HASH_DIGITS hex) of one mesh: its vertex and face counts, vertices (V, 3) in metres
+    rounded to MESH_GRID_M as little-endian int64, and faces (F, 3) as little-endian int64.
+
+    Order counts: faces are hashed as stored, since the seeded surface samples that retrieval
+    embeds are drawn face by face.
+    """
+    vertices, faces = np.asarray(vertices), np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"expected vertices (V, 3) and faces (F, 3), got {vertices.shape} and {faces.shape}")
+    if not np.isfinite(vertices).all():
+        raise ValueError("vertices: expected finite coordinates")
+    digest = hashlib.sha256(np.array([len(vertices), len(faces)], dtype="<i8").tobytes())
+    digest.update(np.rint(vertices / MESH_GRID_M).astype("<i8").tobytes())
+    digest.update(faces.astype("<i8").tobytes())
+    return digest.hexdigest()[:HASH_DIGITS]
+
+
+def content_hash(parameters: dict[str, Any], entries: Sequence[dict[str, Any]]) -> str:
+    """The catalog hash (HASH_DIGITS hex) of the build parameters and the index entries, in order:
+    each entry's id, split, symmetry and mesh ``digest``.
+
+    It needs only the index, so it costs microseconds; checking the digests against the mesh
+    files is :meth:`Catalog.verify`.
+    """
+    models = [[entry["id"], entry["split"], entry["symmetry"], entry["digest"]] for entry in entries]
+    payload = json.dumps({"parameters": parameters, "models": models}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()[:HASH_DIGITS]
 
 
 def symmetry_yaws(symmetry: str, n_continuous: int = 36) -> np.ndarray:
@@ -83,6 +134,16 @@ def default_catalog_dir() -> Path:
     return catalog_dir()
 
 
+def installed_hash(root: Path | str | None = None) -> str | None:
+    """The hash of the catalog at ``root`` (default_catalog_dir() if None or ""), read from its
+    index alone; None when there is none this code reads (missing, or of another index version).
+    How a service that never touches meshes learns which catalog is installed."""
+    try:
+        return Catalog.load(Path(root).expanduser() if root else None).hash
+    except (CatalogNotFound, CatalogOutdated):
+        return None
+
+
 @dataclass(frozen=True)
 class ModelInfo:
     """Metadata of one catalog model."""
@@ -100,6 +161,8 @@ class ModelInfo:
     """"train" or "test"."""
     mesh_path: Path
     """The model's mesh file (binary PLY, canonical frame)."""
+    digest: str = ""
+    """:func:`mesh_digest` of the mesh as built ("" in a hand-written index: then it is not checked)."""
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "category": self.category, "family": self.family, "extents": list(self.extents),
@@ -114,17 +177,23 @@ def _model_from_entry(root: Path, entry: dict[str, Any]) -> ModelInfo:
         raise ValueError(f"catalog model {entry['id']!r}: bad symmetry or split")
     return ModelInfo(id=str(entry["id"]), category=str(entry["category"]), family=str(entry["family"]),
                      extents=extents, symmetry=entry["symmetry"], split=entry["split"],
-                     mesh_path=root / entry["mesh"])
+                     mesh_path=root / entry["mesh"], digest=str(entry.get("digest", "")))
 
 
 class Catalog:
     """The models of a built catalog, with cached meshes and surface samples."""
 
-    def __init__(self, root: Path, hash: str, models: list[ModelInfo], categories: list[str]):
+    def __init__(self, root: Path, hash: str, models: list[ModelInfo], categories: list[str], build_key: str = "",
+                 mesh_libraries: dict[str, str] | None = None):
         self.root = root
         self.hash = hash
+        """The catalog hash (module docstring): what weights and requests name."""
         self.models = models
         self.categories = categories
+        self.build_key = build_key
+        """What the cache compares to decide a rebuild ("" in a hand-written index)."""
+        self.mesh_libraries = mesh_libraries or {}
+        """Versions of the mesh libraries that built it (empty in a hand-written index)."""
         self._by_id = {model.id: model for model in models}
         if len(self._by_id) != len(models):
             raise ValueError("catalog: duplicate model ids")
@@ -133,16 +202,21 @@ class Catalog:
 
     @classmethod
     def load(cls, root: Path | None = None) -> Catalog:
-        """Read ``root/index.json`` (root defaults to default_catalog_dir()); CatalogNotFound if absent."""
+        """Read ``root/index.json`` (root defaults to default_catalog_dir()), not the meshes.
+
+        Raises CatalogNotFound if it is absent, CatalogOutdated if it has another layout version.
+        """
         root = Path(root) if root is not None else default_catalog_dir()
         index_path = root / INDEX_FILE
         if not index_path.is_file():
             raise CatalogNotFound(f"no CAD catalog at {root} (missing {INDEX_FILE}); run `recompose catalog build`")
         index = json.loads(index_path.read_text())
         if index.get("version") != INDEX_VERSION:
-            raise ValueError(f"{index_path}: expected index version {INDEX_VERSION}, got {index.get('version')!r}")
+            raise CatalogOutdated(f"{index_path}: expected index version {INDEX_VERSION}, got {index.get('version')!r}; "
+                                  "rebuild it with `recompose catalog build`")
         models = [_model_from_entry(root, entry) for entry in index["models"]]
-        return cls(root, str(index["hash"]), models, list(index["categories"]))
+        return cls(root, str(index["hash"]), models, list(index["categories"]), str(index.get("build_key", "")),
+                   dict(index.get("mesh_libraries", {})))
 
     def get(self, model_id: str) -> ModelInfo:
         """The model with id ``model_id`` (KeyError if unknown)."""
@@ -165,6 +239,24 @@ class Catalog:
             self._meshes[model_id] = loaded
         return self._meshes[model_id].copy()
 
+    def verify(self) -> list[str]:
+        """Ids of the models whose mesh file no longer has the digest the index records (missing
+        files included; models without a recorded digest are not checked). Reads every mesh: about
+        0.4 s for the default catalog, so it is what ``recompose catalog build`` runs, not every load."""
+        import trimesh
+
+        changed = []
+        for model in self.models:
+            if not model.digest:
+                continue
+            if not model.mesh_path.is_file():
+                changed.append(model.id)
+                continue
+            mesh = trimesh.load(model.mesh_path, process=False, force="mesh")
+            if mesh_digest(mesh.vertices, mesh.faces) != model.digest:
+                changed.append(model.id)
+        return changed
+
     def surface_points(self, model_id: str, n: int = 10000, seed: int = 0) -> np.ndarray:
         """``n`` points (n, 3) sampled uniformly by area on the model's surface, canonical frame.
 
@@ -186,4 +278,4 @@ class Catalog:
     def to_json(self) -> dict[str, Any]:
         """What ``recompose catalog list --json`` prints."""
         return {"models": [model.to_json() for model in self.models], "categories": list(self.categories),
-                "hash": self.hash, "root": str(self.root)}
+                "hash": self.hash, "mesh_libraries": dict(self.mesh_libraries), "root": str(self.root)}

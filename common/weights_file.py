@@ -5,10 +5,15 @@ The RGCN (paper §4.3) and the retrieval networks (§4.4) ship their weights ins
 "metadata": {...}}``, loadable with ``torch.load(weights_only=True)``. Files are written
 atomically (a temporary file, then a rename) and readable by anyone, and a file is loaded only
 under the format and version its reader expects.
+
+Weights also record the hash of the catalog they were trained on (``common.catalog``: it covers
+the meshes); :func:`check_catalog` is how every service that loads weights compares it with its
+catalog's, warning with both hashes, or refusing when configured strict.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import tempfile
 from collections.abc import Callable
@@ -17,6 +22,35 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import torch
+
+
+class CatalogMismatch(ValueError):
+    """Weights trained on another catalog than the one here, refused under ``strict_catalog``."""
+
+
+def check_catalog(weights: Path | str, trained_on: str | None, catalog_hash: str | None, strict: bool,
+                  logger: logging.Logger) -> None:
+    """Compare the catalog hash ``weights`` record (``trained_on``) with the catalog's here.
+
+    A difference logs a warning naming both hashes, or raises CatalogMismatch when ``strict``.
+    ``catalog_hash`` None (no catalog index to read) cannot be checked: strict refuses, otherwise
+    it is logged at info level.
+    """
+    from common.logs import event
+
+    if catalog_hash is None:
+        message = f"{weights}: trained on catalog {trained_on}; no catalog here to check it against"
+        if strict:
+            raise CatalogMismatch(f"{message} (strict_catalog)")
+        event(logger, logging.INFO, message, weights=str(weights), trained_on=trained_on)
+        return
+    if trained_on == catalog_hash:
+        return
+    message = f"{weights}: trained on catalog {trained_on}, but the catalog here is {catalog_hash}"
+    if strict:
+        raise CatalogMismatch(f"{message}; refusing them (strict_catalog)")
+    event(logger, logging.WARNING, f"{message}; their figures do not hold for it", weights=str(weights),
+          trained_on=trained_on, catalog=catalog_hash)
 
 
 def save_network(path: Path | str, file_format: str, version: int, network: torch.nn.Module,

@@ -5,9 +5,13 @@ registry's implementations (:mod:`services.perception.presets`), each built on f
 kept; a request's ``preset`` "" gets the best available one. Requests are checked before any
 work: too many objects, duplicate ids, an empty, oversized or non-finite cloud, degenerate boxes
 or walls, or an unknown preset raise :class:`common.runtime.BadRequest` (the runtime answers
-``bad_request``). The torch device is CUDA when present unless configured, and torch gets
-``torch_threads`` threads (workers share their machine with other services); torch is imported
-only when an implementation that needs it is first used.
+``bad_request``). Learned presets compare the catalog hash their weights record with the
+installed catalog's, read from its index alone (``catalog_dir``; perception never loads meshes):
+a difference is a warning naming both hashes, or, when ``strict_catalog``, a refusal
+(:func:`common.weights_file.check_catalog`) that fails the requests for that preset. The torch
+device is CUDA when present unless configured, and torch gets ``torch_threads`` threads (workers
+share their machine with other services); torch is imported only when an implementation that
+needs it is first used.
 """
 
 from __future__ import annotations
@@ -48,6 +52,12 @@ class PerceptionConfig:
     """Most points one object's cloud may carry."""
     min_points_per_object: int = 4
     """Fewest points a pose request's cloud needs."""
+    catalog_dir: str = ""
+    """Catalog whose hash learned weights are checked against ("" = common.catalog.default_catalog_dir());
+    only its index.json is read."""
+    strict_catalog: bool = False
+    """Refuse weights trained on another catalog, or with no catalog index to check them against,
+    instead of warning (CatalogMismatch)."""
 
 
 class PerceptionWorker:

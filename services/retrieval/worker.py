@@ -3,7 +3,10 @@
 :class:`RetrievalWorker` loads the catalog (``catalog_dir``, default
 :func:`common.catalog.default_catalog_dir`), its model bank (cached per catalog hash) and, when
 weights are there (the shipped ones unless configured; ``weights: none`` for classical only),
-the networks and the catalog's embedding index (cached per catalog and weights hash). It
+the networks and the catalog's embedding index (cached per catalog and weights hash). Weights
+trained on another catalog (the hash they record is not the loaded catalog's, which covers its
+meshes) are used with a warning naming both hashes, or refused when ``strict_catalog``
+(:func:`common.weights_file.check_catalog`). It
 answers retrieve requests with the preset registry's implementations (:mod:`.presets`), each
 built on first use. Requests are checked before any work: a catalog hash other than the one
 loaded, an unknown or unavailable preset, too many objects, duplicate ids, or an object whose
@@ -27,6 +30,7 @@ from common.logs import event
 from common.messages import Candidate, PlacedObject
 from common.rpc_messages import RetrieveReply, RetrieveRequest
 from common.runtime import BadRequest
+from common.weights_file import check_catalog
 from services.retrieval.learned import LearnedConfig
 from services.retrieval.model_bank import ModelBank, ModelBankConfig, default_cache_dir
 from services.retrieval.presets import (
@@ -55,6 +59,8 @@ class RetrievalConfig:
     """Where the model bank and embedding index are cached ("" = <catalog root>/retrieval)."""
     weights: str = ""
     """Weights file ("" = the shipped services/retrieval/weights/retrieval.pt if present; "none" = none)."""
+    strict_catalog: bool = False
+    """Refuse weights trained on another catalog (CatalogMismatch) instead of warning."""
     device: str = "auto"
     """Torch device: "auto" (CUDA when present), "cpu", "cuda" or "cuda:N"."""
     torch_threads: int = 2
@@ -105,7 +111,8 @@ def prepare_catalog(catalog: Catalog, config: RetrievalConfig | None = None) -> 
     from services.retrieval.index import load_or_build_index
     from services.retrieval.weights import load_weights
 
-    network, _ = load_weights(weights_path)
+    network, metadata = load_weights(weights_path)
+    check_catalog(weights_path, metadata.get("catalog_hash"), catalog.hash, config.strict_catalog, log)
     _, built = load_or_build_index(bank, network, weights_hash(weights_path), cache_dir)
     return (f"retrieval: model bank and embedding index of {len(bank.ids)} models in {cache_dir} "
             f"({'built' if built else 'up to date'}; weights {weights_hash(weights_path)})")
@@ -124,9 +131,7 @@ def load_resources(config: RetrievalConfig) -> tuple[Catalog, RetrievalResources
 
         resources.device = resolve_device(config.device, config.torch_threads)
         resources.network, metadata = load_weights(weights_path, resources.device)
-        if metadata.get("catalog_hash") != catalog.hash:
-            event(log, logging.WARNING, "weights trained on another catalog", weights=str(weights_path),
-                  trained=metadata.get("catalog_hash"), loaded=catalog.hash)
+        check_catalog(weights_path, metadata.get("catalog_hash"), catalog.hash, config.strict_catalog, log)
         resources.index, built = load_or_build_index(bank, resources.network, weights_hash(weights_path), cache_dir,
                                                      resources.device)
         event(log, logging.INFO, "embedding index", built=built, models=len(bank.ids))

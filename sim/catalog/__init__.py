@@ -3,16 +3,17 @@
 ``common.catalog.Catalog``.
 
 ``build_catalog`` writes a catalog; ``ensure_catalog`` returns the cached one, building it when it
-is missing or was built with other parameters (or by another generator version).
+is missing or was built with other parameters (or by another generator version or other mesh
+library versions: its build key). A catalog's identity is its hash, which covers its meshes.
 """
 
 from sim.catalog.build import (
     GENERATOR_VERSION,
     build_catalog,
-    catalog_hash,
+    build_key,
     catalog_parameters,
     ensure_catalog,
     open_catalog,
 )
 
-__all__ = ["GENERATOR_VERSION", "build_catalog", "catalog_hash", "catalog_parameters", "ensure_catalog", "open_catalog"]
+__all__ = ["GENERATOR_VERSION", "build_catalog", "build_key", "catalog_parameters", "ensure_catalog", "open_catalog"]

@@ -2,16 +2,25 @@
 
 Each model is one family design, made a single watertight body (union of its parts, internal
 pockets filled), moved into the canonical frame (bounding-box centre at the origin, +z up, front
-toward -y) and written as binary PLY; ``index.json`` records the catalog hash, the build
-parameters and every model's metadata. Each category's variants are split into train and test
-(at least TEST_FRACTION test, chosen by a seeded permutation) so that evaluation rooms can use
-shapes the networks never saw, as the paper's Scan2CAD split does with scenes.
+toward -y) and written as binary PLY; ``index.json`` records the catalog hash, the build key,
+the build parameters and every model's metadata with its mesh digest. Each category's variants
+are split into train and test (at least TEST_FRACTION test, chosen by a seeded permutation) so
+that evaluation rooms can use shapes the networks never saw, as the paper's Scan2CAD split does
+with scenes.
+
+Two hashes, for two questions. The catalog hash (``common.catalog.content_hash``) says *what the
+catalog is*: it covers every mesh, so weights trained on it can tell another catalog apart, even
+one built from the same parameters by another manifold3d or trimesh. The build key says *whether
+a cached catalog is what this code would build now*: the generator version, the parameters and
+the versions of the mesh libraries, compared from the index alone, so that deciding costs a file
+read rather than a rebuild (seconds) or re-reading every mesh (:meth:`Catalog.verify`).
 """
 
 from __future__ import annotations
 
 import fcntl
 import hashlib
+import importlib.metadata
 import json
 import math
 import os
@@ -33,7 +42,10 @@ from common.catalog import (
     INDEX_VERSION,
     Catalog,
     CatalogNotFound,
+    CatalogOutdated,
+    content_hash,
     default_catalog_dir,
+    mesh_digest,
 )
 from sim.catalog.families import family_of
 from sim.catalog.shapes import ParamSampler, single_body
@@ -46,6 +58,9 @@ TEST_FRACTION = 0.25
 
 MESH_DIR = "meshes"
 """Folder of the model meshes inside the catalog root."""
+
+MESH_LIBRARIES = ("manifold3d", "trimesh")
+"""The packages whose versions shape the meshes (booleans, tessellation, PLY export)."""
 
 _SPLIT_STREAM = 1_000_003
 """Generator stream that draws the split, apart from the models' parameter streams."""
@@ -68,9 +83,17 @@ def catalog_parameters(seed: int = 0, variants_per_category: int = 12,
             "categories": [c for c in CATEGORIES if c in chosen]}
 
 
-def catalog_hash(parameters: dict[str, Any]) -> str:
-    """Hash of the generator version and the normalised build parameters (16 hex digits)."""
-    payload = json.dumps({"generator_version": GENERATOR_VERSION, **parameters}, sort_keys=True)
+def mesh_library_versions() -> dict[str, str]:
+    """The installed version of each of MESH_LIBRARIES."""
+    return {name: importlib.metadata.version(name) for name in MESH_LIBRARIES}
+
+
+def build_key(parameters: dict[str, Any]) -> str:
+    """Cache key (16 hex digits) of building the normalised ``parameters`` here: the generator
+    version, the parameters and the mesh libraries' versions. Not the catalog's identity (that is
+    its content hash): only what decides whether a cached catalog is rebuilt."""
+    payload = json.dumps({"generator_version": GENERATOR_VERSION, "mesh_libraries": mesh_library_versions(),
+                          **parameters}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -140,14 +163,16 @@ def _write_catalog(root: Path, parameters: dict[str, Any], progress: bool) -> No
             split = "test" if variant in held_out_variants(parameters["seed"], category, count) else "train"
             entries.append({"id": model_id, "category": category, "family": family,
                             "extents": [float(v) for v in mesh.extents], "symmetry": symmetry, "split": split,
-                            "mesh": relative, "faces": len(mesh.faces), "params": params})
+                            "mesh": relative, "faces": len(mesh.faces),
+                            "digest": mesh_digest(mesh.vertices, mesh.faces), "params": params})
             bar.advance(task)
     kept = {Path(entry["mesh"]).name for entry in entries}
     for stale in mesh_dir.glob("*.ply"):
         if stale.name not in kept:
             stale.unlink()
-    index = {"version": INDEX_VERSION, "generator_version": GENERATOR_VERSION, "hash": catalog_hash(parameters),
-             "parameters": parameters, "categories": parameters["categories"], "models": entries}
+    index = {"version": INDEX_VERSION, "generator_version": GENERATOR_VERSION, "hash": content_hash(parameters, entries),
+             "build_key": build_key(parameters), "mesh_libraries": mesh_library_versions(), "parameters": parameters,
+             "categories": parameters["categories"], "models": entries}
     partial = root / f"{INDEX_FILE}.partial"
     partial.write_text(json.dumps(index, indent=1))
     os.replace(partial, root / INDEX_FILE)
@@ -163,13 +188,14 @@ def build_catalog(root: Path, *, seed: int = 0, variants_per_category: int = 12,
     return Catalog.load(root)
 
 
-def _current(root: Path, expected_hash: str) -> Catalog | None:
-    """The catalog at ``root`` if it exists, has ``expected_hash`` and all its mesh files."""
+def _current(root: Path, expected_key: str) -> Catalog | None:
+    """The catalog at ``root`` if it exists in this index version, was built under ``expected_key``
+    and has all its mesh files (a file read and a stat per model; the meshes are not re-read)."""
     try:
         catalog = Catalog.load(root)
-    except CatalogNotFound:
+    except (CatalogNotFound, CatalogOutdated):
         return None
-    if catalog.hash != expected_hash or not all(model.mesh_path.is_file() for model in catalog.models):
+    if catalog.build_key != expected_key or not all(model.mesh_path.is_file() for model in catalog.models):
         return None
     return catalog
 
@@ -177,13 +203,14 @@ def _current(root: Path, expected_hash: str) -> Catalog | None:
 def ensure_catalog(root: Path | None = None, **build_kwargs: Any) -> Catalog:
     """The catalog at ``root`` (default_catalog_dir() if None), built first if missing or stale.
 
-    ``build_kwargs`` are build_catalog's keywords; the stored hash must match the hash of these
-    parameters, otherwise the catalog is rebuilt.
+    ``build_kwargs`` are build_catalog's keywords; the stored build key must be the key of these
+    parameters under the installed mesh libraries, otherwise the catalog is rebuilt (and gets a
+    new catalog hash if its meshes came out different).
     """
     root = Path(root) if root is not None else default_catalog_dir()
     progress = build_kwargs.pop("progress", True)
     parameters = catalog_parameters(**build_kwargs)
-    expected = catalog_hash(parameters)
+    expected = build_key(parameters)
     catalog = _current(root, expected)
     if catalog is not None:
         return catalog
@@ -199,13 +226,17 @@ def open_catalog(root: Path | None = None) -> Catalog:
     """The catalog a user points at, as built; the default catalog when none is given.
 
     A catalog already at ``root`` is used whatever parameters built it (a small test catalog
-    stays small); an empty ``root``, or no root at all (the default cache dir), gets the default
-    catalog built by :func:`ensure_catalog`.
+    stays small), and one of an older index version is rebuilt with the parameters it records;
+    an empty ``root``, or no root at all (the default cache dir), gets the default catalog built
+    by :func:`ensure_catalog`.
     """
     if root is not None:
         try:
             return Catalog.load(root)
         except CatalogNotFound:
             pass
+        except CatalogOutdated:
+            recorded = json.loads((Path(root) / INDEX_FILE).read_text()).get("parameters", {})
+            return ensure_catalog(root, **recorded)
     return ensure_catalog(root)
 

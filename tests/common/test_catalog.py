@@ -1,9 +1,11 @@
-"""Tests of common/catalog.py: symmetry yaws, confusable categories, the default directory, and
-reading a catalog (a hand-written one holding a known box, and the built tiny catalog)."""
+"""Tests of common/catalog.py: symmetry yaws, confusable categories, the default directory,
+reading a catalog (a hand-written one holding a known box, and the built tiny catalog), and the
+catalog's identity (mesh digests, the content hash, verifying the files)."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,10 +19,15 @@ from common.catalog import (
     CONFUSABLE,
     INDEX_FILE,
     INDEX_VERSION,
+    MESH_GRID_M,
     Catalog,
     CatalogNotFound,
+    CatalogOutdated,
     ModelInfo,
+    content_hash,
     default_catalog_dir,
+    installed_hash,
+    mesh_digest,
     symmetry_yaws,
 )
 
@@ -127,8 +134,69 @@ def test_to_json(box_catalog, tmp_path):
 
 def test_bad_index_is_rejected(tmp_path):
     (tmp_path / INDEX_FILE).write_text(json.dumps({"version": 99, "hash": "x", "categories": [], "models": []}))
-    with pytest.raises(ValueError, match="index version"):
+    with pytest.raises(CatalogOutdated, match="index version .*recompose catalog build"):
         Catalog.load(tmp_path)
+    assert issubclass(CatalogOutdated, ValueError)
+
+
+def test_installed_hash_reads_the_index_or_says_none(tiny_catalog, tmp_path):
+    assert installed_hash(tiny_catalog.root) == installed_hash(str(tiny_catalog.root)) == tiny_catalog.hash
+    assert installed_hash(tmp_path / "nowhere") is None
+    (tmp_path / INDEX_FILE).write_text(json.dumps({"version": 1, "hash": "0aebb50b06bbd91f", "models": []}))
+    assert installed_hash(tmp_path) is None
+
+
+def test_mesh_digest_rounds_to_the_grid_and_sees_a_millimetre():
+    box = trimesh.creation.box(extents=(0.4, 0.6, 0.8))
+    vertices = (np.asarray(box.vertices) + [0.1234567, -0.2345678, 0.3456789]).astype(np.float32).astype(np.float64)
+    faces = np.asarray(box.faces)
+    digest = mesh_digest(vertices, faces)
+    assert len(digest) == 16 and digest == mesh_digest(vertices.copy(), faces.copy())
+    # any change that keeps every coordinate in its grid cell: halfway to the cell centre, or
+    # random noise up to 0.4 of the way to the cell's edge
+    centres = np.rint(vertices / MESH_GRID_M) * MESH_GRID_M
+    assert mesh_digest((vertices + centres) / 2, faces) == digest
+    room = MESH_GRID_M / 2 - np.abs(vertices - centres)
+    noise = np.random.default_rng(0).uniform(-0.4, 0.4, vertices.shape) * room
+    assert np.abs(noise).max() > 0 and mesh_digest(vertices + noise, faces) == digest
+    assert mesh_digest(vertices.astype(np.float32), faces.astype(np.int32)) == digest  # the same values, other dtypes
+    moved = vertices.copy()
+    moved[3, 2] += 1e-3
+    assert mesh_digest(moved, faces) != digest
+    nudged = vertices.copy()
+    nudged[3, 2] += 2 * MESH_GRID_M
+    assert mesh_digest(nudged, faces) != digest
+    assert mesh_digest(vertices, faces[::-1]) != digest  # face order counts (surface samples follow it)
+    assert mesh_digest(vertices, faces[:, [1, 2, 0]]) != digest
+    with pytest.raises(ValueError, match=r"expected vertices \(V, 3\)"):
+        mesh_digest(vertices[:, :2], faces)
+    with pytest.raises(ValueError, match="finite"):
+        mesh_digest(np.full((3, 3), np.nan), faces[:1])
+
+
+def test_content_hash_covers_parameters_ids_splits_symmetries_and_digests():
+    entries = [{"id": "table_000", "split": "train", "symmetry": "c2", "digest": "00112233445566aa", "family": "box"},
+               {"id": "table_001", "split": "test", "symmetry": "c4", "digest": "8899aabbccddeeff", "family": "box"}]
+    parameters = {"seed": 0, "variants_per_category": 2, "categories": ["table"]}
+    base = content_hash(parameters, entries)
+    assert len(base) == 16 and base == content_hash(dict(reversed(parameters.items())), [dict(e) for e in entries])
+    assert base == content_hash(parameters, [{**entries[0], "family": "other"}, entries[1]])  # metadata, not identity
+    assert base != content_hash({**parameters, "seed": 1}, entries)
+    assert base != content_hash(parameters, entries[::-1])
+    for field, value in (("id", "table_002"), ("split", "test"), ("symmetry", "none"), ("digest", "00112233445566ab")):
+        assert base != content_hash(parameters, [{**entries[0], field: value}, entries[1]]), field
+
+
+def test_verify_names_the_mesh_files_that_changed(tiny_catalog, tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(tiny_catalog.root, root, ignore=shutil.ignore_patterns(".lock"))
+    copy = Catalog.load(root)
+    assert copy.hash == tiny_catalog.hash and copy.verify() == []
+    mesh = copy.mesh("sofa_001")
+    mesh.vertices[0] += [0.0, 0.0, 1e-3]
+    mesh.export(copy.get("sofa_001").mesh_path, file_type="ply", encoding="binary")
+    (root / "meshes" / "lamp_000.ply").unlink()
+    assert Catalog.load(root).verify() == ["sofa_001", "lamp_000"]
 
 
 def test_reads_the_built_tiny_catalog(tiny_catalog):

@@ -1,10 +1,12 @@
 """``recompose catalog build | list``: the procedural CAD catalog (DESIGN §5, §6 "Data").
 
 ``build`` makes the catalog in its cache directory (``common.catalog.default_catalog_dir()``
-unless ``--root``), or leaves it as it is when one with the same parameters is there (``--force``
-rebuilds), then retrieval's per-catalog caches (model bank, embedding index), which are likewise
-rebuilt only when the catalog or the retrieval weights changed. ``list --json`` prints one JSON object, ``{"models": [...], "categories": [...],
-"hash", "root"}``, and nothing else, on stdout.
+unless ``--root``), or leaves it as it is when one with the same build key is there and its mesh
+files still have their recorded digests (``--force`` rebuilds), then retrieval's per-catalog
+caches (model bank, embedding index), which are likewise rebuilt only when the catalog or the
+retrieval weights changed. Both commands print the catalog hash, which covers the meshes (the
+hash weights record). ``list --json`` prints one JSON object, ``{"models": [...], "categories":
+[...], "hash", "mesh_libraries", "root"}``, and nothing else, on stdout.
 """
 
 from __future__ import annotations
@@ -34,12 +36,15 @@ def build(root: RootOption = None,
     if variants < 2:
         raise typer.BadParameter(f"--variants must be >= 2 (a train and a test variant), got {variants}")
     started = time.perf_counter()
-    if force:
+    catalog = None if force else ensure_catalog(root, seed=seed, variants_per_category=variants)
+    changed = catalog.verify() if catalog is not None else []
+    if changed:
+        typer.echo(f"catalog at {catalog.root}: {len(changed)} mesh files differ from their digests "
+                   f"({', '.join(changed[:5])}); rebuilding", err=True)
+    if catalog is None or changed:
         catalog = build_catalog(root if root is not None else default_catalog_dir(), seed=seed, variants_per_category=variants)
-    else:
-        catalog = ensure_catalog(root, seed=seed, variants_per_category=variants)
-    typer.echo(f"catalog {catalog.hash}: {len(catalog.models)} models in {len(catalog.categories)} categories "
-               f"at {catalog.root} ({time.perf_counter() - started:.1f} s)")
+    typer.echo(f"catalog {catalog.hash} (content hash): {len(catalog.models)} models in {len(catalog.categories)} "
+               f"categories at {catalog.root}, built with {_libraries(catalog)} ({time.perf_counter() - started:.1f} s)")
     from services.retrieval.worker import prepare_catalog
 
     typer.echo(prepare_catalog(catalog))
@@ -57,11 +62,17 @@ def list_models(root: RootOption = None,
     if as_json:
         typer.echo(json.dumps(catalog.to_json()))
         return
-    typer.echo(f"catalog {catalog.hash} at {catalog.root}: {len(catalog.models)} models")
+    typer.echo(f"catalog {catalog.hash} (content hash) at {catalog.root}: {len(catalog.models)} models, "
+               f"built with {_libraries(catalog)}")
     for model in catalog.models:
         width, depth, height = model.extents
         typer.echo(f"  {model.id:16s} {model.family:20s} {width:5.2f} x {depth:5.2f} x {height:5.2f} m  "
                    f"{model.symmetry:4s} {model.split}")
+
+
+def _libraries(catalog: Catalog) -> str:
+    """The mesh libraries that built ``catalog``, as "manifold3d 3.5.4, trimesh 5.2.0"."""
+    return ", ".join(f"{name} {version}" for name, version in catalog.mesh_libraries.items()) or "unrecorded libraries"
 
 
 def register(app: typer.Typer) -> None:

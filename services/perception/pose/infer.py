@@ -22,10 +22,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from common.catalog import installed_hash
 from common.geometry import matrix_to_quat
-from common.logs import event
 from common.obb import OBB
 from common.rpc_messages import ObjectScan, PoseResult
+from common.weights_file import check_catalog
 from services.perception.pose.input import NormalisedScan, PoseInputConfig, normalise_scan
 
 if TYPE_CHECKING:
@@ -113,19 +114,12 @@ class LearnedPose:
     def from_config(cls, config: Any, device: str, weights: Path | None = None) -> LearnedPose:
         """The preset builder (``services.perception.presets``): ``weights`` or the shipped ones.
 
-        Logs a warning when the installed catalog is not the one the weights were trained on.
+        ``config`` is a PerceptionConfig: the weights' catalog hash is checked against the
+        installed catalog's (its ``catalog_dir``; a warning, or CatalogMismatch if ``strict_catalog``).
         """
-        from common.catalog import Catalog, CatalogNotFound
-
         weights = weights if weights is not None else SHIPPED_POSE_WEIGHTS
         estimator = cls.load(weights, device)
-        try:
-            catalog_hash = Catalog.load().hash
-        except CatalogNotFound:
-            catalog_hash = None
-        if catalog_hash is not None and catalog_hash != estimator.catalog_hash:
-            event(log, logging.WARNING, "pose weights trained on another catalog", weights=str(weights),
-                  trained_on=estimator.catalog_hash, catalog=catalog_hash)
+        check_catalog(weights, estimator.catalog_hash, installed_hash(config.catalog_dir), config.strict_catalog, log)
         return estimator
 
     def estimate(self, scans: Sequence[ObjectScan], floor_z: float) -> list[PoseResult]:

@@ -8,11 +8,13 @@ the sigmoids of the network's symmetric pair logits with 1 on the diagonal (as E
 Weights files (``services/perception/weights/rgcn.pt``, next to ``RGCN_MODEL_CARD.md``) are plain
 dicts loadable with ``torch.load(weights_only=True)``: format, version, the network config
 (which fixes the shape-feature size the network was trained on), the state dict and metadata
-(catalog hash, data, steps, held-out figures).
+(catalog hash, data, steps, held-out figures). The preset builder checks that catalog hash
+against the installed catalog's index (:func:`common.weights_file.check_catalog`).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,13 +22,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from common.catalog import CATEGORIES
+from common.catalog import CATEGORIES, installed_hash
 from common.geometry import matrix_to_quat
 from common.messages import Layout
 from common.obb import OBB
 from common.relations import boxes_of, support_parents
 from common.rpc_messages import GraphObject
-from common.weights_file import load_network, save_network
+from common.weights_file import check_catalog, load_network, save_network
 from services.perception.relate_classical import ClassicalRelate, RelateResult, layout_walls
 from services.perception.rgcn.scene_graph import Room, build_scene_graph, collate
 
@@ -37,6 +39,8 @@ WEIGHTS_FORMAT = "recompose-rgcn"
 WEIGHTS_VERSION = 1
 SHIPPED_RGCN_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "rgcn.pt"
 """The RGCN weights shipped inside the package."""
+
+log = logging.getLogger("services.perception")
 
 
 class FeatureMismatch(ValueError):
@@ -133,9 +137,14 @@ class RGCNRelation:
         self.fallback = fallback
 
     @classmethod
-    def from_config(cls, config, device: str) -> RGCNRelation:
-        """From a :class:`services.perception.worker.PerceptionConfig` (its classical settings serve the fallback)."""
-        return cls(RGCNRelator.load(SHIPPED_RGCN_WEIGHTS, device), ClassicalRelate(config.classical_relate, device))
+    def from_config(cls, config, device: str, weights: Path = SHIPPED_RGCN_WEIGHTS) -> RGCNRelation:
+        """From a :class:`services.perception.worker.PerceptionConfig`: its classical settings serve
+        the fallback, and the weights' catalog hash is checked against its ``catalog_dir`` (a
+        warning, or CatalogMismatch if ``strict_catalog``)."""
+        relator = RGCNRelator.load(weights, device)
+        check_catalog(weights, relator.metadata.get("catalog_hash"), installed_hash(config.catalog_dir),
+                      config.strict_catalog, log)
+        return cls(relator, ClassicalRelate(config.classical_relate, device))
 
     def relate(self, objects: Sequence[GraphObject], layout: Layout) -> RelateResult:
         try:

@@ -1,7 +1,10 @@
-"""Serving the pose network (services/perception/pose/infer.py) and its presets."""
+"""Serving the pose network (services/perception/pose/infer.py) and its presets, and the check of
+the catalog its weights were trained on."""
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 
 import numpy as np
@@ -11,6 +14,7 @@ import torch
 from common.geometry import yaw_matrix
 from common.obb import OBB
 from common.rpc_messages import ObjectScan, PoseRequest
+from common.weights_file import CatalogMismatch
 from services.perception import presets
 from services.perception.classical_pose import occupancy_descriptor
 from services.perception.pose import infer as pose_infer
@@ -29,7 +33,7 @@ def test_obb_is_the_aabb_rotated_back_and_unnormalised():
     assert np.allclose(box.center, [1.0, 2.2, 0.5])  # R^T (0.1, 0, 0) = (0, 0.1, 0), times 2
     assert np.allclose(box.extents, [1.0, 0.5, 0.8])
     expected = OBB.from_yaw([1.0, 2.2, 0.5], math.pi / 2, [1.0, 0.5, 0.8])
-    assert np.allclose(box.corners(), expected.corners())  # DESIGN §3 corner order
+    assert np.allclose(box.corners(), expected.corners())  # the fixed corner order of common.obb
     # a local frame turned by 0.3 rad about z turns the box with it
     scan.frame = yaw_matrix(0.3)
     turned = obb_from_prediction(rotation, np.array([0.1, 0.0, 0.0]), np.array([0.5, 0.25, 0.4]), scan)
@@ -111,3 +115,29 @@ def test_no_pose_weight_preset_needs_its_own_weights(weights_file, box_scan, mon
 
     with pytest.raises(BadRequest, match="not available"):
         worker.pose(PoseRequest(objects=scans(box_scan), preset="no-pose-weight"))
+
+
+def test_the_learned_preset_checks_the_catalog_its_weights_were_trained_on(weights_file, tiny_pose_configs,
+                                                                           tiny_catalog, box_scan, monkeypatch,
+                                                                           tmp_path, caplog):
+    config = PerceptionConfig(device="cpu", torch_threads=1, catalog_dir=str(tiny_catalog.root))
+    strict = dataclasses.replace(config, strict_catalog=True)
+    with caplog.at_level(logging.WARNING, logger="services.perception"):
+        LearnedPose.from_config(config, "cpu", weights_file)  # trained on catalog "cafe"
+    (warning,) = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert f"trained on catalog cafe, but the catalog here is {tiny_catalog.hash}" in warning
+    with pytest.raises(CatalogMismatch, match=f"cafe, but the catalog here is {tiny_catalog.hash}"):
+        LearnedPose.from_config(strict, "cpu", weights_file)
+    with pytest.raises(CatalogMismatch, match="no catalog here"):
+        LearnedPose.from_config(dataclasses.replace(strict, catalog_dir=str(tmp_path / "none")), "cpu", weights_file)
+    matching = tmp_path / "matching.pt"
+    save_weights(matching, PoseNet(tiny_pose_configs[0]), tiny_pose_configs[1], tiny_catalog.hash, {"steps": 0})
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="services.perception"):
+        assert LearnedPose.from_config(strict, "cpu", matching).catalog_hash == tiny_catalog.hash
+    assert caplog.records == []
+    # a strict worker refuses the learned preset's requests, naming the reason
+    monkeypatch.setitem(presets.LEARNED_WEIGHTS, "pose", weights_file)
+    monkeypatch.setattr(pose_infer, "SHIPPED_POSE_WEIGHTS", weights_file)
+    with pytest.raises(CatalogMismatch, match="strict_catalog"):
+        PerceptionWorker(strict).pose(PoseRequest(objects=scans(box_scan), preset="learned"))

@@ -1,6 +1,10 @@
-"""Serving the RGCN: weights round trip, relate results by request order, fallback without its features."""
+"""Serving the RGCN: weights round trip, relate results by request order, fallback without its
+features, the check of the catalog its weights were trained on."""
 
 from __future__ import annotations
+
+import dataclasses
+import logging
 
 import numpy as np
 import pytest
@@ -8,6 +12,7 @@ import pytest
 from common.messages import Layout, Wall
 from common.obb import OBB
 from common.rpc_messages import GraphObject, RelateRequest
+from common.weights_file import CatalogMismatch
 from services.perception.relate_classical import ClassicalRelate, RelateClassicalConfig
 from services.perception.rgcn.scene_graph import SceneGraphConfig
 
@@ -96,3 +101,23 @@ def test_the_worker_serves_the_shipped_network_as_the_learned_preset():
     assert reply.implementation == "learned" and reply.object_ids.tolist() == [10, 4]
     assert reply.correlation.shape == (2, 2) and len(reply.obbs) == 2
     assert worker.relate(RelateRequest(objects=objects(3), layout=ROOM, preset="learned")).implementation == "classical"
+
+
+def test_the_relate_preset_checks_the_catalog_its_weights_were_trained_on(tiny_catalog, tmp_path, caplog):
+    from services.perception.worker import PerceptionConfig
+
+    path = tmp_path / "rgcn.pt"
+    save_rgcn(path, RGCN(CONFIG), {"catalog_hash": "0aebb50b06bbd91f"})
+    config = PerceptionConfig(catalog_dir=str(tiny_catalog.root))
+    with caplog.at_level(logging.WARNING, logger="services.perception"):
+        relation = RGCNRelation.from_config(config, "cpu", path)
+    assert relation.relator.feature_dim == 8
+    (warning,) = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert f"0aebb50b06bbd91f, but the catalog here is {tiny_catalog.hash}" in warning
+    with pytest.raises(CatalogMismatch, match=f"0aebb50b06bbd91f, but the catalog here is {tiny_catalog.hash}"):
+        RGCNRelation.from_config(dataclasses.replace(config, strict_catalog=True), "cpu", path)
+    save_rgcn(path, RGCN(CONFIG), {"catalog_hash": tiny_catalog.hash})
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="services.perception"):
+        RGCNRelation.from_config(dataclasses.replace(config, strict_catalog=True), "cpu", path)
+    assert caplog.records == []

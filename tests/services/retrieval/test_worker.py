@@ -1,6 +1,9 @@
-"""The retrieval worker without transport: presets, replies, and bad requests."""
+"""The retrieval worker without transport: presets, replies, bad requests, weights of another catalog."""
 
 from __future__ import annotations
+
+import dataclasses
+import logging
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ from common.geometry import quat_to_matrix
 from common.obb import OBB
 from common.rpc_messages import ObjectScan, RetrievalQuery, RetrieveRequest
 from common.runtime import BadRequest
+from common.weights_file import CatalogMismatch
 from services.retrieval.training import export
 from services.retrieval.worker import RetrievalConfig, RetrievalWorker, prepare_catalog
 
@@ -89,3 +93,18 @@ def test_bad_requests_are_refused_with_a_reason(classical_worker, tiny_catalog, 
     refused(RetrieveRequest(queries=[good], preset="learned"), "needs retrieval weights")
     refused(RetrieveRequest(queries=[good, good]), "unique")
     assert classical_worker.retrieve(RetrieveRequest(queries=[good], catalog=tiny_catalog.hash)).objects[0].id == 1
+
+
+def test_weights_of_another_catalog_warn_with_both_hashes_or_are_refused_when_strict(tiny_catalog, tiny_bank,
+                                                                                     small_training, tmp_path, caplog):
+    result, config = small_training
+    path = tmp_path / "weights" / "retrieval.pt"
+    export(result, config, dataclasses.replace(tiny_bank, catalog_hash="0aebb50b06bbd91f"), path, {"train": []})
+    settings = {"catalog_dir": str(tiny_catalog.root), "weights": str(path), "cache_dir": str(tmp_path), "device": "cpu"}
+    with caplog.at_level(logging.WARNING, logger="services.retrieval"):
+        worker = RetrievalWorker(RetrievalConfig(**settings))
+    assert worker.default == "learned"
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert any("0aebb50b06bbd91f" in message and tiny_catalog.hash in message for message in warnings), warnings
+    with pytest.raises(CatalogMismatch, match=f"0aebb50b06bbd91f, but the catalog here is {tiny_catalog.hash}"):
+        RetrievalWorker(RetrievalConfig(**settings, strict_catalog=True))
