@@ -1,4 +1,4 @@
-"""Read-only access to the procedural CAD catalog (DESIGN §2, §6 "Data"; paper §6.1).
+"""Read-only access to the procedural CAD catalog (paper §6.1; docs/architecture.md).
 
 The paper retrieves ShapeNet models aligned by Scan2CAD; we retrieve from a procedural catalog
 that ``sim.catalog`` builds once into a cache directory (``recompose catalog build``). This module

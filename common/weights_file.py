@@ -1,4 +1,4 @@
-"""Weights files of the learned networks: a tagged, versioned ``torch.save`` dict (DESIGN §2).
+"""Weights files of the learned networks: a tagged, versioned ``torch.save`` dict.
 
 The RGCN (paper §4.3) and the retrieval networks (§4.4) ship their weights inside the package as
 ``{"format": ..., "version": ..., "network": the network config's JSON, "state_dict": ...,

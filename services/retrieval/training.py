@@ -1,7 +1,7 @@
 """Training the retrieval networks (paper §4.4, Fig. 7): ``recompose train retrieval``.
 
 Scan encoder, CAD encoder and occupancy decoder train jointly on pose-dataset scans of
-train-split catalog models (DESIGN §6: test-split models are never scanned for training):
+train-split catalog models (test-split models are never scanned for training):
 
 - InfoNCE: each scan's embedding against the CAD embeddings of every train-split model (fresh
   surface samples each step), temperature ``temperature``, so it lands next to its own model's;

@@ -1,4 +1,4 @@
-"""The procedural CAD catalog (DESIGN §6, "Data"): parametric model families for every category in
+"""The procedural CAD catalog (docs/architecture.md): parametric model families for every category in
 ``common.catalog.CATEGORIES``, built once into a cache directory and read through
 ``common.catalog.Catalog``.
 

@@ -1,4 +1,4 @@
-"""Building the procedural CAD catalog into its cache directory (DESIGN §6, "Data"; paper §6.1).
+"""Building the procedural CAD catalog into its cache directory (paper §6.1).
 
 Each model is one family design, made a single watertight body (union of its parts, internal
 pockets filled), moved into the canonical frame (bounding-box centre at the origin, +z up, front

@@ -1,4 +1,4 @@
-"""``recompose catalog build | list``: the procedural CAD catalog (DESIGN §5, §6 "Data").
+"""``recompose catalog build | list``: the procedural CAD catalog (docs/architecture.md).
 
 ``build`` makes the catalog in its cache directory (``common.catalog.default_catalog_dir()``
 unless ``--root``), or leaves it as it is when one with the same build key is there and its mesh

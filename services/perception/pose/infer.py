@@ -1,7 +1,7 @@
 """Serving the pose network: partial clouds -> amodal OBBs + shape features (paper §4.2).
 
 The last step of Fig. 4: the AABB A predicted in the canonical frame is rotated back by R^T and
-un-normalised into the world-frame OBB O (DESIGN §3: its rotation is R^T, so x is the width, y
+un-normalised into the world-frame OBB O (docs/conventions.md: its rotation is R^T, so x is the width, y
 the depth with the front toward -y, and the corners come in the fixed order of ``common.obb``;
 ``front_known`` is true since the network predicts the facing). Inference is deterministic: eval
 mode, seeded input sampling, no randomness in the network.
