@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 SEED   ?= 0
 
-.PHONY: setup lock demo test test-all bench lint image base-image clean
+.PHONY: setup lock demo test test-all bench lint docs image base-image clean
 
 setup: $(STAMP)
 
@@ -52,6 +52,12 @@ bench: setup
 # ruff's linter only: the code keeps its own line breaks (ruff format would rewrap it).
 lint: setup
 	$(VENV)/bin/ruff check .
+
+# The generated references: messages (docs/messages.md) and configuration keys (the generated part
+# of docs/configuration.md); tests fail when either drifts from the code.
+docs: setup
+	$(PY) -m common.message_docs > docs/messages.md
+	$(PY) -m services.app.config_docs
 
 # The docker image, built from the lock without a registry: BASE is any Debian bookworm image (see
 # base-image), the wheels PyPI does not serve as wheels come from this machine's pip, and pip in

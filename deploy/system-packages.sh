@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Installs the shared libraries the stack needs when they are missing (Debian/Ubuntu):
-# Open3D will not import without libusb-1.0, libGL and libgomp.
+# Open3D will not import without libusb-1.0, libGL, libEGL and libgomp.
 set -euo pipefail
-declare -A libs=([libusb-1.0.so.0]=libusb-1.0-0 [libGL.so.1]=libgl1 [libgomp.so.1]=libgomp1)
+declare -A libs=([libusb-1.0.so.0]=libusb-1.0-0 [libGL.so.1]=libgl1 [libEGL.so.1]=libegl1 [libgomp.so.1]=libgomp1)
 missing=()
 for lib in "${!libs[@]}"; do
   ldconfig -p | grep -q "$lib" || missing+=("${libs[$lib]}")

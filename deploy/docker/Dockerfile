@@ -15,13 +15,13 @@
 #                     placed in deploy/docker/inputs/wheels (offline builds)
 # deploy/docker/inputs/ may also hold ca-bundle.crt, the CA bundle pip trusts during the build.
 # The build inputs stay in the build stage: the final image holds the base, the system libraries,
-# the virtual environment and deploy/.
+# the virtual environment and the deployment configs.
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
 FROM ${BASE_IMAGE} AS runtime
 ENV DEBIAN_FRONTEND=noninteractive
 RUN apt-get update \
- && apt-get install -y --no-install-recommends libusb-1.0-0 libgl1 libgomp1 ca-certificates \
+ && apt-get install -y --no-install-recommends libusb-1.0-0 libgl1 libegl1 libgomp1 ca-certificates \
     $(command -v python3 >/dev/null || echo python3 python3-venv) \
  && rm -rf /var/lib/apt/lists/*
 
@@ -47,12 +47,16 @@ COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
 COPY sim ./sim
-RUN /opt/venv/bin/pip install --no-cache-dir --no-deps .
+RUN if [ -f /inputs/ca-bundle.crt ]; then export PIP_CERT=/inputs/ca-bundle.crt; fi; \
+    /opt/venv/bin/pip install --no-cache-dir --no-deps --find-links /inputs/wheels .
 
 FROM runtime
 COPY --from=build /opt/venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH RECOMPOSE_CACHE=/cache
 WORKDIR /app
-COPY deploy ./deploy
+COPY deploy/compose.yaml deploy/compose.yaml
+COPY deploy/zenoh deploy/zenoh
+COPY deploy/robot deploy/robot
+COPY deploy/workstation deploy/workstation
 VOLUME ["/cache", "/out"]
 CMD ["recompose", "--help"]
