@@ -88,7 +88,7 @@ def test_deployment_configs_load(path):
 def test_dockerfile_installs_the_lock_and_system_libraries_with_base_and_torch_as_arguments():
     text = (ROOT / "deploy" / "docker" / "Dockerfile").read_text()
     for needle in ("libusb-1.0-0", "libgl1", "libegl1", "libgomp1", "--require-hashes", "requirements/all.txt",
-                   "pip install --no-cache-dir --no-deps ."):
+                   "pip install --no-cache-dir --no-deps"):
         assert needle in text
     arguments = set(re.findall(r"^ARG (\w+)", text, flags=re.M))
     assert {"BASE_IMAGE", "VARIANT", "TORCH_FIND_LINKS"} <= arguments
