@@ -31,7 +31,7 @@ def test_the_lock_is_the_cpu_build_and_the_image_and_roles_are_its_subsets():
     assert everything["torch"] == "2.13.0+cpu"
     assert not [name for name in everything if name.startswith("nvidia-")]
     image, robot, workstation = locked("all"), locked("robot"), locked("workstation")
-    assert "torch" not in robot and "pybullet" not in robot and "open3d" in robot
+    assert "torch" not in robot and "pybullet" not in robot and "open3d-cpu" in robot
     assert "pybullet" not in workstation and "torch" in workstation
     assert "pybullet" in image and "pytest" not in image
     for role in (image, robot, workstation):
