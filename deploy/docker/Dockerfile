@@ -32,7 +32,8 @@ ARG TORCH_FIND_LINKS=https://download.pytorch.org/whl/cpu/torch/
 WORKDIR /src
 COPY deploy/docker/inputs /inputs
 COPY requirements/all.txt requirements/all.txt
-# cpu installs the lock as it is; cuda all of it but torch, then torch's CUDA build.
+# cpu installs the lock as it is; cuda all of it but torch, then torch's CUDA build from the index
+# (never the local CPU wheel: the build fails unless the installed torch is a CUDA build).
 RUN set -e; \
     if [ -f /inputs/ca-bundle.crt ]; then export PIP_CERT=/inputs/ca-bundle.crt; fi; \
     python3 -m venv /opt/venv; \
@@ -42,7 +43,8 @@ RUN set -e; \
     /opt/venv/bin/pip install --no-cache-dir --require-hashes --find-links /inputs/wheels \
       --find-links "$TORCH_FIND_LINKS" -r lock.txt; \
     if [ "$VARIANT" = cuda ]; then \
-      /opt/venv/bin/pip install --no-cache-dir --find-links /inputs/wheels "torch==$TORCH_VERSION"; fi
+      /opt/venv/bin/pip install --no-cache-dir "torch==$TORCH_VERSION" && \
+      /opt/venv/bin/python -c "import torch, sys; sys.exit(torch.version.cuda is None)"; fi
 COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
