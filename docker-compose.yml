@@ -1,11 +1,15 @@
 # The simulated stack, one container per service, joined through a Zenoh router.
 #   docker compose up                      # a full scan of a generated room; outputs in ./out
 #   docker compose up --scale perception=2 --scale retrieval=4
+#   RECOMPOSE_SEED=3 RECOMPOSE_METHOD=frontier docker compose up     # another room, another method
 #   docker compose --profile gpu up --scale perception=0 --scale retrieval=0   # experts on a GPU
+# Each `up` starts with `prepare`: it builds the CAD catalog into the cache volume when missing,
+# generates the room into ./out/scene_spec.json and writes a fresh scan id that every service
+# reads (RECOMPOSE_SCAN_FILE), so a second `up` scans anew instead of resuming the last scan.
+# The router is published on 127.0.0.1 only (RECOMPOSE_BIND widens it).
 # The image builds from the lock (deploy/docker/Dockerfile); BASE_IMAGE and TORCH_FIND_LINKS pick
 # the base and the torch wheel's source (`make image` builds it offline from local inputs).
-# Experts are stateless RPC workers: each replica declares its own worker id (<host>-<pid>),
-# and callers spread requests over the live ones, so more replicas means more throughput.
+# deploy/docker/check.sh runs the whole thing as a test.
 
 x-build: &build
   context: .
@@ -14,20 +18,24 @@ x-build: &build
     BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim-bookworm}
     TORCH_FIND_LINKS: ${TORCH_FIND_LINKS:-https://download.pytorch.org/whl/cpu/torch/}
 
+x-environment: &environment
+  RECOMPOSE_ZENOH_CONFIG: /app/deploy/zenoh/client.json5
+  RECOMPOSE_CONNECT: tcp/router:7447
+  RECOMPOSE_ROBOT: robot0
+  RECOMPOSE_SCAN_FILE: /cache/scan-id
+  OMP_NUM_THREADS: "1"
+
 x-service: &service
   image: recompose:latest
   build: *build
-  depends_on: [router]
+  depends_on:
+    router: { condition: service_healthy }
+    prepare: { condition: service_completed_successfully }
   restart: on-failure
-  environment:
-    RECOMPOSE_ZENOH_CONFIG: /app/deploy/zenoh/client.json5
-    RECOMPOSE_CONNECT: tcp/router:7447
-    RECOMPOSE_ROBOT: robot0
-    RECOMPOSE_SCAN: ${RECOMPOSE_SCAN:-scan0}
-    OMP_NUM_THREADS: "1"
+  environment: *environment
   volumes:
     - cache:/cache
-    - ./out:/out
+    - ${RECOMPOSE_OUT:-./out}:/out
 
 x-gpu-expert: &gpu-expert
   <<: *service
@@ -52,7 +60,25 @@ services:
     image: recompose:latest
     build: *build
     command: ["recompose", "router", "--listen", "tcp/0.0.0.0:7447"]
-    ports: ["7447:7447"]
+    ports: ["${RECOMPOSE_BIND:-127.0.0.1}:7447:7447"]
+    restart: unless-stopped
+    healthcheck:
+      test: ["CMD", "python3", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2)"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  # One-shot: the catalog (when missing), the room, a fresh scan id.
+  prepare:
+    image: recompose:latest
+    build: *build
+    command: ["recompose", "prepare", "--seed", "${RECOMPOSE_SEED:-0}", "--scene-out",
+              "/out/scene_spec.json", "--scan-file", "/cache/scan-id",
+              "--scan-prefix", "${RECOMPOSE_METHOD:-ours}-${RECOMPOSE_SEED:-0}"]
+    environment: *environment
+    volumes:
+      - cache:/cache
+      - ${RECOMPOSE_OUT:-./out}:/out
 
   capture:
     <<: *service
@@ -73,6 +99,9 @@ services:
   planner:
     <<: *service
     command: ["recompose", "run", "planner", "--config", "/app/deploy/compose.yaml"]
+    environment:
+      <<: *environment
+      RECOMPOSE__SERVICES__PLANNER__METHOD: ${RECOMPOSE_METHOD:-ours}
 
   recorder:
     <<: *service

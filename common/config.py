@@ -11,8 +11,8 @@ A file looks like::
     services:
       fusion: {voxel_size_m: 0.01}
 
-Environment overrides, applied after the file: ``RECOMPOSE_ROBOT``, ``RECOMPOSE_SCAN``,
-``RECOMPOSE_MODE``, ``RECOMPOSE_CONNECT`` / ``RECOMPOSE_LISTEN`` (comma-separated endpoints),
+Environment overrides, applied after the file: ``RECOMPOSE_ROBOT``, ``RECOMPOSE_SCAN`` (or
+``RECOMPOSE_SCAN_FILE``, a file holding the scan id), ``RECOMPOSE_MODE``, ``RECOMPOSE_CONNECT`` / ``RECOMPOSE_LISTEN`` (comma-separated endpoints),
 ``RECOMPOSE_ZENOH_CONFIG`` (path), and any key path as ``RECOMPOSE__A__B__C=value`` (lower-cased
 path, value parsed as YAML), e.g. ``RECOMPOSE__SERVICES__FUSION__VOXEL_SIZE_M=0.02``.
 
@@ -140,12 +140,26 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def _scan_from_file(path: Path) -> str:
+    """The scan id written in ``path`` (one line): how the services of one ``docker compose up``
+    agree on a fresh scan id that its first step chose."""
+    try:
+        scan = path.read_text().strip()
+    except OSError as exc:
+        raise ValueError(f"RECOMPOSE_SCAN_FILE: cannot read {path}: {exc}") from exc
+    if not scan or len(scan) > 128 or any(c.isspace() or c in "/*$?#" for c in scan):
+        raise ValueError(f"RECOMPOSE_SCAN_FILE: {path} holds no valid scan id: {scan[:40]!r}")
+    return scan
+
+
 def _env_overrides(data: dict[str, Any], env: typing.Mapping[str, str]) -> dict[str, Any]:
     data = {**data, "transport": dict(data.get("transport") or {})}
     simple = {"RECOMPOSE_ROBOT": ("robot",), "RECOMPOSE_SCAN": ("scan",)}
     for name, path in simple.items():
         if name in env:
             data[path[0]] = env[name]
+    if "RECOMPOSE_SCAN_FILE" in env and "RECOMPOSE_SCAN" not in env:
+        data["scan"] = _scan_from_file(Path(env["RECOMPOSE_SCAN_FILE"]))
     transport = data["transport"]
     if "RECOMPOSE_MODE" in env:
         transport["mode"] = env["RECOMPOSE_MODE"]

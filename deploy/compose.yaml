@@ -1,7 +1,11 @@
-# Deployment config of the docker-compose stack (environment variables in docker-compose.yml
-# override the transport and the robot / scan ids).
+# Deployment config of the docker-compose stack. docker-compose.yml's environment sets the
+# transport, the robot id and the scan id (RECOMPOSE_SCAN_FILE, written by the prepare step).
 robot: robot0
-scan: scan0
 transport:
   mode: client
   connect: [tcp/router:7447]
+services:
+  capture:
+    sim: {scene: /out/scene_spec.json}
+  recorder:
+    out_dir: /out

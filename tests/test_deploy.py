@@ -36,7 +36,7 @@ def _parses(argv: list[str]) -> click.Context:
 
 
 def test_compose_lists_the_launcher_services():
-    assert set(COMPOSE["services"]) - GPU_SERVICES == set(SERVICES) | {"router"}
+    assert set(COMPOSE["services"]) - GPU_SERVICES == set(SERVICES) | {"router", "prepare"}
 
 
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose is not installed")
@@ -56,11 +56,12 @@ def test_the_gpu_profile_runs_the_experts_on_the_cuda_image_with_a_gpu_each():
 
 @pytest.mark.parametrize("name", sorted(COMPOSE["services"]))
 def test_every_compose_service_runs_a_valid_recompose_command(name):
-    command = COMPOSE["services"][name]["command"]
+    # ${VAR:-default} as compose substitutes it with VAR unset
+    command = [re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", part) for part in COMPOSE["services"][name]["command"]]
     assert command[0] == "recompose"
     context = _parses(command[1:])
-    if name == "router":
-        assert context.info_name == "router"
+    if name in ("router", "prepare"):
+        assert context.info_name == name
     else:
         assert context.info_name == "run" and context.params["service"] == name.removesuffix("-gpu")
         config = context.params["config"]

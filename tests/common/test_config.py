@@ -60,3 +60,17 @@ def test_unreadable_file_is_a_clear_error(tmp_path):
     bad.write_text("robot: [unclosed")
     with pytest.raises(ValueError, match="does not parse"):
         load_deployment(bad, env={})
+
+
+def test_the_scan_id_can_come_from_a_file_and_a_bad_one_is_refused(tmp_path):
+    scan_file = tmp_path / "scan-id"
+    scan_file.write_text("ours-0-1797487278370\n")
+    assert load_deployment(None, env={"RECOMPOSE_SCAN_FILE": str(scan_file)}).scan == "ours-0-1797487278370"
+    both = {"RECOMPOSE_SCAN_FILE": str(scan_file), "RECOMPOSE_SCAN": "explicit"}
+    assert load_deployment(None, env=both).scan == "explicit"
+    for bad in ("", "two words", "a/b"):
+        scan_file.write_text(bad)
+        with pytest.raises(ValueError, match="RECOMPOSE_SCAN_FILE"):
+            load_deployment(None, env={"RECOMPOSE_SCAN_FILE": str(scan_file)})
+    with pytest.raises(ValueError, match="cannot read"):
+        load_deployment(None, env={"RECOMPOSE_SCAN_FILE": str(tmp_path / "missing")})

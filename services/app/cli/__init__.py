@@ -11,7 +11,7 @@ import sys
 import typer
 
 from common.extras import MissingExtra, needs
-from services.app.cli import bench, catalog, dataset, demo, evaluate, scene, stack, train
+from services.app.cli import bench, catalog, certs, dataset, demo, evaluate, prepare, scene, score, stack, train
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_show_locals=False,
                   help="Online scene CAD recomposition by autonomous scanning.")
@@ -21,12 +21,16 @@ bench.register(app)
 catalog.register(app)
 scene.register(app)
 demo.register(app)
+prepare.register(app)
+score.register(app)
 evaluate.register(app)
 dataset.register(app)
 train.register(app)
+certs.register(app)
 
 COMMAND_EXTRAS: dict[str, str] = {"demo": "all", "eval": "all", "bench": "all", "train": "train",
-                                  "dataset": "sim", "scene": "sim", "catalog": "mesh"}
+                                  "dataset": "sim", "scene": "sim", "catalog": "mesh", "prepare": "sim",
+                                  "score": "sim"}
 """The extra each command (or command group) needs; ``run`` checks its service's, ``router`` none."""
 
 
