@@ -7,7 +7,8 @@ liveliness, sends each request to the live worker with the fewest requests outst
 this caller, and when a worker times out or disappears (Zenoh ends the query as soon as the
 worker's session drops) retries on another one. With no live worker it fails at once with
 :class:`NoWorkers`. Replies are point-to-point, so callers of different robots share one pool
-without seeing each other's traffic.
+without seeing each other's traffic. ``cancel`` ends every outstanding call at once with
+:class:`RpcCancelled`, so a stopping service does not wait out an expert's timeout.
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ class NoWorkers(RpcFailure):
 
 class RpcTimeout(RpcFailure):
     """Every attempt timed out or lost its worker."""
+
+
+class RpcCancelled(RpcFailure):
+    """The pool was cancelled (its service is stopping): the call was abandoned, not retried."""
 
 
 class RemoteError(RpcFailure):
@@ -75,6 +80,7 @@ class WorkerPool:
         self._seq = 0
         self._rng = random.Random()
         self._changed = threading.Condition(self._lock)
+        self._cancel = zenoh.CancellationToken()
         self._subscriber = session.liveliness().declare_subscriber(
             keys.workers_alive(service), self._on_liveliness, history=True)
 
@@ -133,24 +139,37 @@ class WorkerPool:
         tried: set[str] = set()
         failures = []
         for _ in range(self.attempts):
+            self._check_cancelled(method)
             worker = self._pick(tried)
             tried.add(worker)
             started = time.monotonic()
             try:
                 replies = self._session.get(keys.rpc(self.service, worker, method), payload=payload,
-                                            timeout=timeout)
+                                            timeout=timeout, cancellation_token=self._cancel)
                 for reply in replies:
                     if reply.ok is not None:
                         return decode(reply.ok.payload.to_bytes(), reply_type)
                     raise RemoteError(self._decode_error(reply.err.payload.to_bytes(), worker))
             except MessageError as exc:
                 raise RpcFailure(f"{worker} sent an invalid {reply_type.__name__}: {exc}") from exc
+            except zenoh.ZError:
+                self._check_cancelled(method)  # a get on a cancelled token raises ZError
+                raise
             finally:
                 self._release(worker)
+            self._check_cancelled(method)  # a cancelled get ends without replies
             elapsed = time.monotonic() - started
             failures.append(f"{worker} gave no reply after {elapsed:.2f} s")
             log.warning("%s.%s: %s; retrying", self.service, method, failures[-1])
         raise RpcTimeout(f"{self.service}.{method} failed {self.attempts} times: {'; '.join(failures)}")
+
+    def cancel(self) -> None:
+        """End every outstanding and future call of this pool with :class:`RpcCancelled`."""
+        self._cancel.cancel()
+
+    def _check_cancelled(self, method: str) -> None:
+        if self._cancel.is_cancelled:
+            raise RpcCancelled(f"{self.service}.{method}: cancelled, the caller is stopping")
 
     @staticmethod
     def _decode_error(payload: bytes, worker: str) -> RpcError:

@@ -10,8 +10,11 @@ and keeps its algorithms in plain modules. The runtime then:
   and answers RPC queries (an :class:`RpcError` reply for a bad request, never silence);
 - runs timers registered with ``every``;
 - publishes :class:`Health` every few seconds (counters, handler latency p50/p99, RSS, PSS);
-- stops cleanly on SIGTERM/SIGINT: ``on_stop`` (e.g. capture halts the base), then undeclares
-  everything and closes the session.
+- stops cleanly when asked (``stop``; SIGTERM/SIGINT through :mod:`common.service_process`):
+  outstanding expert calls are cancelled, the current handler finishes, then ``on_stop`` (e.g.
+  capture halts the base), undeclare everything and close the session — also when ``configure``
+  or ``start`` raised, so no Zenoh thread outlives a failed start;
+- lets a :class:`ServiceFatal` raised by a handler or timer end the loop (and the process).
 
 Lifecycle: configure -> start -> run -> stop -> close (Nav2 style).
 """
@@ -20,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import socket
 import threading
 import time
@@ -37,13 +39,18 @@ from common.codec import Message, MessageError, decode, encode
 from common.config import DeploymentConfig
 from common.logs import event
 from common.messages import Health
-from common.rpc import WorkerPool, reply_error, reply_ok
+from common.rpc import RpcCancelled, WorkerPool, reply_error, reply_ok
 from common.rpc_messages import Probe, ProbeReply
 from common.transport import Bus, Delivery, Publisher, open_session
 
 
 class BadRequest(ValueError):
     """Raised by an RPC handler for a request it cannot serve; answered as ``bad_request``."""
+
+
+class ServiceFatal(RuntimeError):
+    """Raised by a handler or timer for an error the service cannot survive: it ends the loop, the
+    stop path runs and the process exits non-zero (any other handler exception is counted and logged)."""
 
 
 @dataclass
@@ -141,6 +148,8 @@ class Service:
         """A caller of the ``service`` worker pool, sharing this service's session."""
         pool = WorkerPool(self._require_bus().session, service, robot=self.robot, scan=self.scan, **kwargs)
         self._pools.append(pool)
+        if self.stopping:  # asked to stop while configuring
+            pool.cancel()
         return pool
 
     def every(self, period_s: float, fn: Callable[[], Any]) -> None:
@@ -171,8 +180,11 @@ class Service:
         return f"{self.robot}-{self.instance}" if self.per_robot else self.instance
 
     def stop(self) -> None:
-        """Ask the loop to end (thread- and signal-safe)."""
+        """Ask the loop to end after its current handler, cancelling the expert calls that handler
+        may be waiting on (thread- and signal-safe)."""
         self._stop.set()
+        for pool in list(self._pools):
+            pool.cancel()
 
     @property
     def stopping(self) -> bool:
@@ -191,12 +203,13 @@ class Service:
         event(self.log, logging.INFO, "stopped", **dict(self.counters))
 
     def run_forever(self) -> None:
-        """start -> loop until SIGTERM/SIGINT or stop() -> close."""
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, lambda *_: self.stop())
-        self.start()
+        """start -> loop until stop() -> close; close also runs when start or the loop raised.
+
+        Signals are not handled here: :func:`common.service_process.run_service` runs this on a
+        thread of its own and keeps the main thread free to take them.
+        """
         try:
+            self.start()
             while not self._stop.is_set():
                 self.step(timeout_s=0.5)
         finally:
@@ -221,9 +234,19 @@ class Service:
     def _guarded(self, fn: Callable[[], Any]) -> None:
         try:
             fn()
-        except Exception:
-            self.counters["errors"] += 1
-            self.log.exception("timer %s failed", getattr(fn, "__name__", fn))
+        except ServiceFatal:
+            raise
+        except Exception as exc:
+            self._failed(exc, f"timer {getattr(fn, '__name__', fn)}")
+
+    def _failed(self, exc: Exception, what: str) -> None:
+        """Count and log the exception of a handler or timer (the loop goes on); an expert call
+        cancelled because the service is stopping is no error."""
+        if isinstance(exc, RpcCancelled) and self.stopping:
+            event(self.log, logging.INFO, "abandoned, stopping", what=what)
+            return
+        self.counters["errors"] += 1
+        self.log.exception("%s failed", what)
 
     def dispatch(self, delivery: Delivery) -> None:
         """Decode and handle one delivery (also usable directly in tests, without Zenoh)."""
@@ -253,9 +276,10 @@ class Service:
         else:
             try:
                 route.handler(msg)
-            except Exception:
-                self.counters["errors"] += 1
-                self.log.exception("handler for %s failed", route.name)
+            except ServiceFatal:
+                raise
+            except Exception as exc:
+                self._failed(exc, f"handler for {route.name}")
         self._latencies_ms.append((time.perf_counter() - started) * 1e3)
 
     def _dispatch_undecoded(self, route: _Route, delivery: Delivery) -> None:
@@ -293,6 +317,8 @@ class Service:
             self.counters["errors"] += 1
             self.log.exception("method %s failed", route.name)
             reply_error(query, "internal", f"{type(exc).__name__}: {exc}", self.instance)
+            if isinstance(exc, ServiceFatal):
+                raise
         finally:
             query.drop()
 

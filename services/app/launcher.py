@@ -40,6 +40,33 @@ class StackError(RuntimeError):
     """A service failed to start or the stack could not be brought up."""
 
 
+class Interrupted(StackError):
+    """The process that owns the stack got SIGTERM or SIGINT (see :func:`raise_on_termination`)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+def raise_on_termination() -> None:
+    """Make the first SIGTERM or SIGINT raise :class:`Interrupted` in the main thread.
+
+    SIGTERM's default action ends a process at once, without running ``finally`` blocks, so the
+    owner of a stack would leave its services running; raised as an exception, it unwinds through
+    the ``finally`` (or ``with``) that stops the stack. Later signals are ignored so that they
+    cannot cut that stop short (it is bounded: SIGKILL after its grace period). Call it from the
+    main thread.
+    """
+
+    def on_signal(signum: int, _frame: object) -> None:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)
+        raise Interrupted(signum)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+
+
 @dataclass
 class ServiceSpec:
     """One service process of a stack."""

@@ -157,7 +157,13 @@ class CaptureService(Service):
         self._save()
 
     def on_stop(self) -> None:
-        if hasattr(self, "backend"):
+        """Halt the base, checkpoint where it stopped (once a goal ran), release the body."""
+        if not hasattr(self, "backend"):  # configure failed before the body existed
+            return
+        try:
             self.backend.stop()
+            if self.last_iteration >= 0:
+                self._save()
+        finally:
             self.backend.close()
 

@@ -5,9 +5,10 @@ the memory is rejected with its reason, counted in ``rejected_frames`` and logge
 already refuses are the runtime's ``rejected``). On ``sensor/view`` ViewDone k it runs the per-view
 work, publishes SceneState(iteration=k) on ``fusion/state`` (congestion control BLOCK, it is
 large), answers queries on ``fusion/state`` with the latest state, and checkpoints its memory to
-``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt``. On start it restores that checkpoint when one of
-this robot and scan exists, so a fusion killed mid-scan comes back with the state of its last
-view. A ViewDone for a view already fused (a duplicate after a restart) republishes the latest
+``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt``; on stop it finishes a view still waiting for its
+frames, or checkpoints the frames that came since the last view. On start it restores that
+checkpoint when one of this robot and scan exists, so a fusion killed mid-scan comes back with the
+state of its last view. A ViewDone for a view already fused (a duplicate after a restart) republishes the latest
 state instead of fusing again. Frames and views come on separate subscriptions, so a ViewDone
 may overtake the last frames of its view: it waits until a frame with its ``last_seq`` came, or
 ``view_wait_s`` passed.
@@ -119,3 +120,14 @@ class FusionService(Service):
               view_ms=round((finished - started) * 1e3, 1), checkpoint_kb=round(size / 1024))
         self._frames_in_view = 0
         self._last_frame_seq = -1
+
+    def on_stop(self) -> None:
+        """Finish a view still waiting for its last frames (publish and checkpoint it), or
+        checkpoint the frames integrated since the last view, so a restart loses nothing."""
+        if not hasattr(self, "state_publisher"):  # configure failed before it could fuse
+            return
+        if self._pending is not None:
+            self.finish_view(self._pending[0])
+        elif self.config.checkpoint and self._frames_in_view:
+            save_checkpoint(self.checkpoint_file, self.robot, self.scan, self.fusion.to_state())
+            event(self.log, logging.INFO, "checkpointed on stop", frames_since_view=self._frames_in_view)

@@ -152,6 +152,9 @@ class PlannerService(Service):
         if step is None:
             self.counters["states_ignored"] += 1
             return
+        if self.stopping:  # its expert calls were cancelled: not a step to act on
+            event(self.log, logging.INFO, "stopping: step not published", iteration=state.iteration)
+            return
         self.publish(step)
 
     def publish(self, step: LoopStep) -> None:

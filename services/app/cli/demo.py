@@ -24,15 +24,19 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
     from rich.console import Console
     from rich.live import Live
 
-    from services.app.launcher import StackError
+    from services.app.launcher import Interrupted, StackError, raise_on_termination
     from services.app.scan import DemoConfig, run_demo
 
     console = Console(stderr=True)
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
                         renderer=renderer, catalog=catalog, timeout_s=timeout_s)
+    raise_on_termination()  # SIGTERM stops the whole stack, then exits 128 + signal
     try:
         with Live(console=console, refresh_per_second=4, transient=False) as live:
             report = run_demo(config, on_progress=lambda p: live.update(p.line()))
+    except Interrupted as exc:
+        console.print(f"[red]demo stopped:[/red] {exc}; every service was stopped")
+        raise typer.Exit(128 + exc.signum) from exc
     except (StackError, ValueError) as exc:
         console.print(f"[red]demo failed:[/red] {exc}")
         raise typer.Exit(1) from exc

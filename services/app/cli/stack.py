@@ -17,10 +17,11 @@ def run(service: Annotated[str, typer.Argument(help="capture, fusion, perception
         config: ConfigOption = None,
         instance: Annotated[str | None, typer.Option(help="Instance / worker id (default: per service).")] = None,
         ) -> None:
-    """Run one service until SIGTERM or Ctrl-C."""
+    """Run one service until SIGTERM or Ctrl-C (exit 0) or a fatal error (exit 1)."""
     from common.config import load_deployment
-    from common.extras import missing_extra, require
+    from common.extras import require
     from common.logs import setup_logging
+    from common.service_process import exit_process, run_service
     from services.app.registry import SERVICE_EXTRAS, service_class
 
     if service in SERVICE_EXTRAS:
@@ -31,13 +32,7 @@ def run(service: Annotated[str, typer.Argument(help="capture, fusion, perception
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     setup_logging(f"{cls.name}/{instance or '-'}")
-    try:
-        cls(deployment, instance).run_forever()
-    except ModuleNotFoundError as exc:  # e.g. capture's simulated body without the sim extra
-        explained = missing_extra(exc, f"recompose run {service}")
-        if explained is None:
-            raise
-        raise explained from exc
+    exit_process(run_service(cls(deployment, instance)))
 
 
 def router(config: ConfigOption = None,
