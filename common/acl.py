@@ -1,0 +1,241 @@
+"""Least privilege on the router: who publishes, subscribes, queries and serves what.
+
+:data:`TRAFFIC` is the one table of every role's traffic (it mirrors docs/messages.md); the
+router's zenoh ``access_control`` section is generated from it and from the CA's index
+(:mod:`common.certs`), one subject per role listing the common names of that role's live
+certificates. Default permission is deny: a certificate of no role, a revoked one, or a
+connection without a certificate can do nothing on any key. Nothing is trusted because of the
+interface it comes from: processes on the robot connect over TLS on loopback with their own
+certificate like the workstation's do.
+
+How one grant becomes zenoh rules, seen from the router's face to that process:
+
+- ``publishes``: ingress ``put``; egress ``declare_subscriber`` (so the publisher learns who listens);
+- ``subscribes``: ingress ``declare_subscriber``; egress ``put``;
+- ``queries``: ingress ``query``; egress ``reply`` and ``declare_queryable``;
+- ``serves``: ingress ``declare_queryable`` and ``reply``; egress ``query``;
+- ``tokens``: ingress ``liveliness_token``;
+- ``watches``: ingress ``declare_liveliness_subscriber`` and ``liveliness_query``; egress
+  ``liveliness_token`` and ``reply``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from common import certs, keys
+from common.certs import Issued
+
+ANY = "*"
+"""A key chunk matching any robot, service or worker (one router serves one site)."""
+
+
+@dataclass(frozen=True)
+class Grant:
+    """The key expressions one role may use, per kind of traffic."""
+
+    publishes: tuple[str, ...] = ()
+    """Keys it puts samples on."""
+    subscribes: tuple[str, ...] = ()
+    """Keys it subscribes to."""
+    queries: tuple[str, ...] = ()
+    """Keys it sends queries (``get``) to."""
+    serves: tuple[str, ...] = ()
+    """Keys it declares queryables on (and replies from)."""
+    tokens: tuple[str, ...] = ()
+    """Liveliness tokens it declares."""
+    watches: tuple[str, ...] = ()
+    """Liveliness tokens it subscribes to or queries."""
+
+
+def _topics(*names: str) -> tuple[str, ...]:
+    """Per-robot topic keys of any robot (``recompose/*/<name>``, see :func:`common.keys.topic`)."""
+    return tuple(f"{keys.ROOT}/{ANY}/{name}" for name in names)
+
+
+def _health(role: str) -> str:
+    """Health keys of every instance of ``role`` (see :func:`common.keys.health`)."""
+    return f"{keys.ROOT}/health/{role}/{ANY}"
+
+
+def _rpc(role: str) -> str:
+    """Every method of every worker of an expert (see :func:`common.keys.rpc`)."""
+    return f"{keys.ROOT}/rpc/{role}/**"
+
+
+def _workers_alive(role: str) -> str:
+    """Liveliness tokens of every worker of an expert (see :func:`common.keys.worker_alive`)."""
+    return f"{keys.ROOT}/alive/{role}/{ANY}"
+
+
+def _robot_alive(role: str) -> str:
+    """Liveliness tokens of a per-robot service of any robot (see :func:`common.keys.robot_alive`)."""
+    return f"{keys.ROOT}/{ANY}/alive/{role}"
+
+
+def _expert(role: str) -> Grant:
+    """An expert worker: serves its methods under ``recompose/rpc/<role>/**``, holds its token."""
+    return Grant(publishes=(_health(role),), serves=(_rpc(role),), tokens=(_workers_alive(role),))
+
+
+def _per_robot(role: str, publishes: tuple[str, ...] = (), **traffic: tuple[str, ...]) -> Grant:
+    """A per-robot service: its own traffic, plus its health and its liveliness token."""
+    return Grant(publishes=publishes + (_health(role),), tokens=(_robot_alive(role),), **traffic)
+
+
+TRAFFIC: dict[str, Grant] = {
+    "capture": _per_robot("capture", publishes=_topics(keys.RGBD, keys.VIEW, keys.NAV_STATUS),
+                          subscribes=_topics(keys.NAV_GOAL)),
+    "fusion": _per_robot("fusion", publishes=_topics(keys.FUSION_STATE),
+                         subscribes=_topics(keys.RGBD, keys.VIEW), serves=_topics(keys.FUSION_STATE)),
+    "planner": _per_robot("planner",
+                          publishes=_topics(keys.NAV_GOAL, keys.RECOMPOSITION, keys.INTEREST, keys.SCAN_DONE),
+                          subscribes=_topics(keys.FUSION_STATE, keys.NAV_STATUS),
+                          queries=_topics(keys.FUSION_STATE) + (_rpc("perception"), _rpc("retrieval")),
+                          watches=(_robot_alive(ANY), _workers_alive("perception"),
+                                   _workers_alive("retrieval"))),
+    "recorder": _per_robot("recorder", subscribes=_topics("**")),
+    "perception": _expert("perception"),
+    "retrieval": _expert("retrieval"),
+}
+"""Every role's traffic on the router: the one table the ACL is generated from."""
+
+ROUTER_ROLE = "router"
+"""The router's own certificate role: it serves TLS, it is not granted any traffic."""
+ROLES = (*TRAFFIC, ROUTER_ROLE)
+"""Every role a certificate can be issued for."""
+
+_MESSAGES: dict[str, dict[str, tuple[str, ...]]] = {
+    "publishes": {"ingress": ("put",), "egress": ("declare_subscriber",)},
+    "subscribes": {"ingress": ("declare_subscriber",), "egress": ("put",)},
+    "queries": {"ingress": ("query",), "egress": ("reply", "declare_queryable")},
+    "serves": {"ingress": ("declare_queryable", "reply"), "egress": ("query",)},
+    "tokens": {"ingress": ("liveliness_token",)},
+    "watches": {"ingress": ("declare_liveliness_subscriber", "liveliness_query"),
+                "egress": ("liveliness_token", "reply")},
+}
+"""The zenoh messages, per flow, that each kind of grant allows (see the module docstring)."""
+
+ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+                "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+"""Every message kind zenoh's access control knows."""
+
+
+def check_role(role: str) -> str:
+    if role not in ROLES:
+        raise ValueError(f"role: expected one of {', '.join(ROLES)}, got {role!r}")
+    return role
+
+
+def rules_of(role: str) -> list[dict[str, Any]]:
+    """The zenoh ACL rules of one role (ids ``<role> <kind> <flow>``)."""
+    grant = TRAFFIC[role]
+    rules = []
+    for kind, flows in _MESSAGES.items():
+        key_exprs = list(getattr(grant, kind))
+        if not key_exprs:
+            continue
+        for flow, messages in flows.items():
+            rules.append({"id": f"{role} {kind} {flow}", "permission": "allow", "flows": [flow],
+                          "messages": list(messages), "key_exprs": key_exprs})
+    return rules
+
+
+def access_control(certificates: list[Issued]) -> dict[str, Any]:
+    """The router's ``access_control`` section for the live certificates among ``certificates``.
+
+    Revoked common names get an explicit deny of everything, so a hand-added allow rule cannot
+    let them back in.
+    """
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for role in TRAFFIC:
+        names = sorted(c.common_name for c in certificates if c.role == role and not c.revoked)
+        if not names:
+            continue
+        role_rules = rules_of(role)
+        rules += role_rules
+        subjects.append({"id": role, "cert_common_names": names})
+        policies.append({"id": role, "rules": [r["id"] for r in role_rules], "subjects": [role]})
+    revoked = sorted(c.common_name for c in certificates if c.revoked)
+    if revoked:
+        rules.append({"id": "revoked", "permission": "deny", "flows": ["ingress", "egress"],
+                      "messages": list(ALL_MESSAGES), "key_exprs": ["**"]})
+        subjects.append({"id": "revoked", "cert_common_names": revoked})
+        policies.append({"id": "revoked", "rules": ["revoked"], "subjects": ["revoked"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def _tls(root_ca: Path, certificate: Path, private_key: Path, side: str) -> dict[str, Any]:
+    return {"root_ca_certificate": str(root_ca), f"{side}_certificate": str(certificate),
+            f"{side}_private_key": str(private_key), "enable_mtls": True}
+
+
+def router_config(certificates: list[Issued], router: Issued, listen: list[str], tls_dir: Path) -> dict[str, Any]:
+    """The robot router's zenoh config: TLS only, on ``listen`` only, with the generated ACL.
+
+    ``tls_dir`` is where the router's ``ca.pem``, ``router.pem`` and ``router-key.pem`` will be
+    on the machine that runs it.
+    """
+    if not listen:
+        raise ValueError("listen: the router needs at least one endpoint, e.g. tls/10.0.0.2:7447")
+    for endpoint in listen:
+        if not endpoint.startswith("tls/"):
+            raise ValueError(f"listen: expected tls/<address>:<port> endpoints only, got {endpoint!r}")
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(listen)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tls": _tls(tls_dir / "ca.pem", tls_dir / f"{router.role}.pem",
+                                           tls_dir / f"{router.role}-key.pem", "listen")}},
+        "access_control": access_control(certificates),
+    }
+
+
+def client_config(role: str, connect: list[str], tls_dir: Path) -> dict[str, Any]:
+    """The zenoh config of one service process: a TLS client of the router with its own certificate."""
+    if not connect:
+        raise ValueError("connect: expected the router's endpoint, e.g. tls/robot.local:7447")
+    return {
+        "mode": "client",
+        "connect": {"endpoints": list(connect)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tls": _tls(tls_dir / "ca.pem", tls_dir / f"{role}.pem",
+                                           tls_dir / f"{role}-key.pem", "connect")}},
+    }
+
+
+def write_config(path: Path, config: dict[str, Any], what: str) -> Path:
+    """Write a zenoh config as JSON5 (plain JSON with a comment line)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"// {what}. Generated by `recompose certs`; do not edit by hand.\n"
+                    + json.dumps(config, indent=2) + "\n")
+    return path
+
+
+def write_router_config(directory: Path, host: str, listen: list[str], tls_dir: Path) -> Path:
+    """Write ``<dir>/<host>/router.json5`` from the CA's index, with the newest live router
+    certificate of ``host``, and remember these settings so issue and revoke regenerate it."""
+    directory = Path(directory)
+    everything = certs.issued(directory)
+    routers = [c for c in everything if c.role == ROUTER_ROLE and c.host == host and not c.revoked]
+    if not routers:
+        raise ValueError(f"no live router certificate for {host!r}: run `recompose certs issue router --host {host} "
+                         "--ip <its address>` first")
+    config = router_config(everything, max(routers, key=lambda c: c.serial), listen, Path(tls_dir))
+    certs.set_router(directory, {"host": host, "listen": list(listen), "tls_dir": str(tls_dir)})
+    return write_config(directory / host / "router.json5", config,
+                        f"Router of {host}: mutual TLS on {', '.join(listen)} only, least-privilege ACL")
+
+
+def refresh_router_config(directory: Path) -> Path | None:
+    """Regenerate the router config after an issue or a revocation, if one was generated before."""
+    settings = certs.load_index(directory).get("router")
+    if not settings:
+        return None
+    return write_router_config(directory, settings["host"], settings["listen"], Path(settings["tls_dir"]))
