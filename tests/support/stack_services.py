@@ -9,7 +9,8 @@ import numpy as np
 from common import keys
 from common.config import TransportConfig
 from common.messages import NavGoal, NavStatus, RGBDFrame, RobotPose
-from common.runtime import Service
+from common.rpc_messages import Probe, ProbeReply
+from common.runtime import Service, ServiceFatal
 from common.transport import Publisher, open_session
 
 
@@ -62,3 +63,41 @@ class Latest(Service):
     def on_raw(self, key: str, payload: bytes) -> None:
         self.seen.append(key)
         self.state = NavStatus(iteration=len(self.seen), state="moving")
+
+
+class BrokenConfigure(Service):
+    """A per-robot service whose configure raises after declaring a worker pool (whose liveliness
+    callback runs on a non-daemon zenoh-python thread: the case that used to hang at exit)."""
+
+    name = "brokenconfigure"
+
+    def configure(self) -> None:
+        self.pool("nobody")
+        raise ValueError("this service cannot be configured")
+
+
+class FatalTimer(Service):
+    """A per-robot service whose timer raises ServiceFatal once it is up."""
+
+    name = "fataltimer"
+
+    def configure(self) -> None:
+        self.every(0.2, self.give_up)
+
+    def give_up(self) -> None:
+        raise ServiceFatal("the camera is gone")
+
+
+class WaitsOnExpert(Service):
+    """A per-robot service whose timer calls the ``silent`` pool's probe with a long timeout."""
+
+    name = "waitsonexpert"
+
+    def configure(self) -> None:
+        self.silent = self.pool("silent", timeout_s=120.0, attempts=1)
+        self.every(0.2, self.call)
+
+    def call(self) -> None:
+        if self.silent.workers():
+            self.log.info("calling the silent expert")
+            self.silent.call("probe", Probe(), ProbeReply)

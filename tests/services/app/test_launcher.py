@@ -120,3 +120,24 @@ def test_latest_queryable_and_raw_subscription():
             time.sleep(0.1)
         session.close()
         assert status is not None and status.iteration == 2 and status.header.robot == "r1"
+
+
+def test_sigterm_to_the_owner_of_a_stack_stops_its_services(tmp_path):
+    import json
+    import os
+    import signal
+    import subprocess
+
+    owner = subprocess.Popen([sys.executable, str(Path(SUPPORT) / "stack_owner.py")], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, env={**os.environ, **ENV})
+    try:
+        pids = json.loads(owner.stdout.readline())
+        assert set(pids) == {"goalecho"}
+        owner.send_signal(signal.SIGTERM)
+        code = owner.wait(timeout=15)
+        output = owner.stdout.read()
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+    assert code == 128 + signal.SIGTERM and "stopped by SIGTERM" in output
+    assert not psutil.pid_exists(pids["goalecho"]), "the stack's service outlived its owner"
