@@ -4,6 +4,9 @@ Rules this module enforces so services do not have to remember them:
 
 - sessions open from a real zenoh config (file and/or explicit keys), multicast scouting off
   unless asked, explicit endpoints;
+- no open doors: a router or peer listens only on endpoints it was given (never zenoh's default
+  of every interface), and a peer, which no router's access control covers, must also have gossip
+  off and name the interfaces it listens on (:func:`check_listening`);
 - received samples never do work inside a Zenoh callback: each subscription has its own Zenoh
   FIFO channel, drained by a pump thread of ours into the service's bounded :class:`Inbox`
   (a full inbox blocks the pump, which back-pressures Zenoh instead of dropping);
@@ -42,7 +45,37 @@ def zenoh_config(transport: TransportConfig) -> zenoh.Config:
     if transport.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(transport.listen)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(bool(transport.multicast_scouting)))
+    check_listening(config, transport.mode)
     return config
+
+
+_EVERY_INTERFACE = ("0.0.0.0", "[::]", "::", "")
+
+
+def check_listening(config: zenoh.Config, mode: str) -> None:
+    """Refuse a router or peer config that would listen where nobody said it should.
+
+    Raises ``ValueError`` when the listen endpoints are zenoh's defaults (every interface, plain
+    TCP), and for a peer also when an endpoint names every interface or gossip is not off: peers
+    talk to each other directly, around the router's access-control list (docs/deployment.md).
+    """
+    if mode == "client":
+        return
+    listen = json.loads(config.get_json("listen/endpoints"))
+    if not isinstance(listen, list) or not listen:
+        raise ValueError(f"transport.mode {mode}: no listen endpoints given, and zenoh's default listens on "
+                         "every interface in plain TCP; set transport.listen (RECOMPOSE_LISTEN) or the zenoh "
+                         "config's listen/endpoints, e.g. tcp/127.0.0.1:7447")
+    if mode != "peer":
+        return
+    for endpoint in listen:
+        address = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0].rsplit(":", 1)[0]
+        if address in _EVERY_INTERFACE:
+            raise ValueError(f"transport.mode peer: {endpoint!r} listens on every interface; a peer bypasses "
+                             "the router's access control, so name the one address it must listen on")
+    if json.loads(config.get_json("scouting/gossip/enabled")) is not False:
+        raise ValueError("transport.mode peer: gossip must be off (scouting: { gossip: { enabled: false } } in "
+                         "the zenoh config), or peers learn of and connect to each other around the router")
 
 
 def open_session(transport: TransportConfig, retry_s: float = 10.0) -> zenoh.Session:

@@ -31,12 +31,42 @@ def test_zenoh_config_rejects_unknown_mode():
 
 def test_zenoh_config_from_file_with_overrides(tmp_path):
     path = tmp_path / "z.json5"
-    path.write_text('{ mode: "peer", connect: { endpoints: ["tcp/10.0.0.1:7447"] } }')
+    path.write_text('{ mode: "peer", connect: { endpoints: ["tcp/10.0.0.1:7447"] }, '
+                    'listen: { endpoints: ["tcp/10.0.0.2:7447"] }, scouting: { gossip: { enabled: false } } }')
     config = zenoh_config(TransportConfig(zenoh_config=str(path), connect=["tcp/127.0.0.1:9"]))
     assert json.loads(config.get_json("mode")) == "client"
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:9"]
     peer = zenoh_config(TransportConfig(zenoh_config=str(path), mode="peer", connect=[]))
     assert json.loads(peer.get_json("connect/endpoints")) == ["tcp/10.0.0.1:7447"]
+
+
+PEER_LISTEN = ["tcp/10.0.0.2:7447"]
+
+
+@pytest.mark.parametrize("file_text, listen, refusal", [
+    ("{}", [], "no listen endpoints"),
+    ("{ scouting: { gossip: { enabled: false } } }", ["tcp/0.0.0.0:7447"], "every interface"),
+    ("{ scouting: { gossip: { enabled: false } } }", ["tcp/[::]:7447"], "every interface"),
+    ("{}", PEER_LISTEN, "gossip must be off"),
+    ("{ scouting: { gossip: { enabled: true } } }", PEER_LISTEN, "gossip must be off"),
+], ids=["default-listen", "ipv4-any", "ipv6-any", "gossip-default", "gossip-on"])
+def test_peer_mode_is_refused_unless_it_listens_where_told_without_gossip(tmp_path, file_text, listen, refusal):
+    path = tmp_path / "z.json5"
+    path.write_text(file_text)
+    with pytest.raises(ValueError, match=refusal):
+        zenoh_config(TransportConfig(mode="peer", connect=[], listen=listen, zenoh_config=str(path)))
+
+
+def test_peer_mode_with_explicit_listen_and_gossip_off_is_accepted(tmp_path):
+    path = tmp_path / "z.json5"
+    path.write_text("{ scouting: { gossip: { enabled: false } } }")
+    config = zenoh_config(TransportConfig(mode="peer", connect=[], listen=PEER_LISTEN, zenoh_config=str(path)))
+    assert json.loads(config.get_json("listen/endpoints")) == PEER_LISTEN
+
+
+def test_a_router_without_listen_endpoints_is_refused():
+    with pytest.raises(ValueError, match="no listen endpoints"):
+        zenoh_config(TransportConfig(mode="router", connect=[]))
 
 
 def test_pub_sub_between_two_processes(router, session_factory):
