@@ -10,11 +10,17 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
 
 import pytest
 import zenoh
-from acl_site import eventually, make_site
+from acl_site import eventually, free_port, make_site
 
 from common import acl
 
@@ -198,3 +204,83 @@ def test_plain_tcp_is_not_served(site):
               "scouting": {"multicast": {"enabled": False}}}
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenoh.Config.from_json5(json.dumps(config))).close()
+
+
+# ---------------------------------------------------------------- across a veth pair
+
+SUPPORT = Path(__file__).resolve().parents[1] / "support"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _ip(*argv: str) -> None:
+    subprocess.run(["ip", *argv], check=True, capture_output=True, timeout=10)
+
+
+@pytest.fixture
+def netns():
+    """A network namespace joined to this one by a veth pair: (namespace, host address, its address)."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and the ip command to create a network namespace")
+    tag = f"{os.getpid() % 100000}"
+    namespace, host_side, ns_side = f"rc-acl-{tag}", f"rcacl{tag}a", f"rcacl{tag}b"
+    subnet = 100 + os.getpid() % 150
+    host_address, ns_address = f"10.200.{subnet}.1", f"10.200.{subnet}.2"
+    try:
+        _ip("netns", "add", namespace)
+    except (subprocess.CalledProcessError, OSError) as exc:
+        pytest.skip(f"ip netns is unavailable here: {exc}")
+    try:
+        _ip("link", "add", host_side, "type", "veth", "peer", "name", ns_side)
+        _ip("link", "set", ns_side, "netns", namespace)
+        _ip("addr", "add", f"{host_address}/30", "dev", host_side)
+        _ip("link", "set", host_side, "up")
+        _ip("-n", namespace, "addr", "add", f"{ns_address}/30", "dev", ns_side)
+        _ip("-n", namespace, "link", "set", ns_side, "up")
+        _ip("-n", namespace, "link", "set", "lo", "up")
+        yield namespace, host_address
+    finally:
+        subprocess.run(["ip", "link", "del", host_side], capture_output=True, timeout=10)
+        subprocess.run(["ip", "netns", "del", namespace], capture_output=True, timeout=10)
+
+
+def test_the_workstation_across_a_veth_pair(netns, tmp_path):
+    namespace, host_address = netns
+    veth_endpoint = f"tls/{host_address}:{free_port()}"
+    site = make_site(tmp_path / "ca", extra_listen=[veth_endpoint])
+    robot = "veth"
+    capture, fusion = site.open("capture"), site.open("fusion")
+    goals, frames, stop = [], [], threading.Event()
+
+    def robot_side() -> None:
+        while not stop.is_set():
+            capture.put(f"recompose/{robot}/sensor/rgbd", b"frame")
+            fusion.put(f"recompose/{robot}/fusion/state", b"state")
+            time.sleep(0.05)
+
+    entities = [capture.declare_subscriber(f"recompose/{robot}/nav/goal", lambda s: goals.append(s.payload.to_bytes())),
+                fusion.declare_subscriber(f"recompose/{robot}/sensor/rgbd", lambda s: frames.append(s.payload.to_bytes())),
+                fusion.declare_queryable(f"recompose/{robot}/fusion/state",
+                                         lambda q: q.reply(f"recompose/{robot}/fusion/state", b"state"))]
+    publisher = threading.Thread(target=robot_side, daemon=True)
+    publisher.start()
+    try:
+        loopback_port = site.router_endpoint.rsplit(":", 1)[1]
+        result = subprocess.run(["ip", "netns", "exec", namespace, sys.executable, str(SUPPORT / "acl_netns_client.py"),
+                                 str(site.directory), veth_endpoint, robot, loopback_port],
+                                capture_output=True, text=True, timeout=60, cwd=ROOT,
+                                env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(SUPPORT)])})
+        assert result.returncode == 0, result.stderr[-3000:]
+        seen = json.loads(result.stdout.strip().splitlines()[-1])
+    finally:
+        stop.set()
+        publisher.join()
+        for entity in entities:
+            entity.undeclare()
+        capture.close()
+        fusion.close()
+        site.close()
+    assert b"planner" in goals, "the planner's goal must reach capture across the veth pair"
+    assert b"intruder" not in goals and b"forged" not in frames
+    assert seen == {"planner subscribe fusion/state": True, "perception subscribe sensor/rgbd": False,
+                    "planner query fusion/state": True, "perception query fusion/state": False,
+                    "no certificate connects": False, "router's loopback port reachable": False}
