@@ -22,7 +22,7 @@ import pytest
 import zenoh
 from acl_site import eventually, free_port, make_site
 
-from common import acl
+from common import acl, certs
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
 
@@ -204,6 +204,30 @@ def test_plain_tcp_is_not_served(site):
               "scouting": {"multicast": {"enabled": False}}}
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenoh.Config.from_json5(json.dumps(config))).close()
+
+
+def test_a_revocation_applies_when_the_router_restarts_with_the_regenerated_config(tmp_path):
+    site = make_site(tmp_path / "ca")
+    capture, fusion, planner = site.open("capture"), site.open("fusion"), site.open("planner")
+    goals, frames = [], []
+    capture.declare_subscriber("recompose/r0/nav/goal", goals.append)
+    fusion.declare_subscriber("recompose/r0/sensor/rgbd", frames.append)
+    router = None
+    try:
+        assert eventually(lambda: planner.put("recompose/r0/nav/goal", b"g") or bool(goals), ALLOWED_WAIT_S)
+        certs.revoke(site.directory, "planner@ws")
+        config = acl.refresh_router_config(site.directory)
+        site.router.close()
+        router = zenoh.open(zenoh.Config.from_file(str(config)))
+        assert eventually(lambda: capture.put("recompose/r0/sensor/rgbd", b"f") or bool(frames), 10.0), \
+            "capture must reconnect to the restarted router and keep its rights"
+        goals.clear()
+        assert not eventually(lambda: planner.put("recompose/r0/nav/goal", b"g") or bool(goals), DENIED_WAIT_S * 2)
+    finally:
+        for session in (planner, fusion, capture):
+            session.close()
+        if router is not None:
+            router.close()
 
 
 # ---------------------------------------------------------------- across a veth pair
