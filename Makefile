@@ -71,7 +71,7 @@ image: setup
 	mkdir -p $(IMAGE_INPUTS)/wheels
 	$(PY) -m pip download -qq --no-deps --only-binary=:all: -d $(IMAGE_INPUTS)/wheels \
 	  $$(grep -E '^(torch|pybullet)==' requirements/all.txt | sed 's/ .*//')
-	cp "$$($(PY) -m pip config get global.cert 2>/dev/null || echo /etc/ssl/certs/ca-certificates.crt)" $(IMAGE_INPUTS)/ca-bundle.crt
+	cp -p "$$($(PY) -m pip config get global.cert 2>/dev/null || echo /etc/ssl/certs/ca-certificates.crt)" $(IMAGE_INPUTS)/ca-bundle.crt
 	docker build -f deploy/docker/Dockerfile --build-arg BASE_IMAGE=$(BASE) --build-arg VARIANT=$(VARIANT) \
 	  --build-arg TORCH_VERSION=$(TORCH_CUDA) --build-arg TORCH_FIND_LINKS=/inputs/wheels \
 	  -t recompose:$(if $(filter cuda,$(VARIANT)),cuda,latest) .
