@@ -21,6 +21,7 @@ How one grant becomes zenoh rules, seen from the router's face to that process:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -239,3 +240,13 @@ def refresh_router_config(directory: Path) -> Path | None:
     if not settings:
         return None
     return write_router_config(directory, settings["host"], settings["listen"], Path(settings["tls_dir"]))
+
+
+def traffic_table() -> str:
+    """:data:`TRAFFIC` as a markdown table (docs/deployment.md holds it; a test keeps it in step)."""
+    kinds = [f.name for f in dataclasses.fields(Grant)]
+    lines = ["| role | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
+    for role, grant in TRAFFIC.items():
+        cells = ["<br>".join(f"`{k}`" for k in getattr(grant, kind)) or "—" for kind in kinds]
+        lines.append(f"| {role} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

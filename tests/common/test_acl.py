@@ -308,3 +308,8 @@ def test_the_workstation_across_a_veth_pair(netns, tmp_path):
     assert seen == {"planner subscribe fusion/state": True, "perception subscribe sensor/rgbd": False,
                     "planner query fusion/state": True, "perception query fusion/state": False,
                     "no certificate connects": False, "router's loopback port reachable": False}
+
+
+def test_the_deployment_guide_shows_the_table():
+    guide = (ROOT / "docs" / "deployment.md").read_text()
+    assert acl.traffic_table() in guide, "docs/deployment.md: paste common.acl.traffic_table() over its table"
