@@ -38,9 +38,9 @@ from common.runtime import Service
 
 log = logging.getLogger(__name__)
 
-STOP_GRACE_S = 8.0
+STOP_GRACE_S = 6.0
 """How long the stop path may take after SIGTERM before the process gives up on it, seconds
-(under Docker's 10 s between SIGTERM and SIGKILL)."""
+(with EXIT_GRACE_S, under the 10 s Docker and the launcher wait before SIGKILL)."""
 EXIT_GRACE_S = 3.0
 """How long the interpreter's own shutdown may take before ``os._exit``, seconds."""
 

@@ -93,3 +93,24 @@ def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room
             reference.integrate(message)
         expected = reference.finish_view(scan.view_done(iteration))
     assert _body(second) == _body(expected)  # the restarted service continued exactly
+
+
+def test_sigterm_checkpoints_the_frames_that_came_since_the_last_view(room_scans, tmp_path):
+    scan = room_scans(0)
+    deployment = DeploymentConfig(robot="r1", scan="s1", health_period_s=0.3,
+                                  services={"fusion": {"checkpoint_dir": str(tmp_path)}})
+    with Stack(deployment, [ServiceSpec("fusion")], restart=False) as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        bus = Bus(session, "r1", "s1")
+        bus.subscribe(keys.health("fusion", "r1-0"), "health")
+        frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
+        time.sleep(1.0)  # let the subscriptions propagate
+        for message in scan.messages(scan.views[0]):  # a view's frames, and no ViewDone yet
+            frames.put(message)
+        _receive(bus, "health", Health, lambda h: h.counters.get("frames", 0) == 8)
+        bus.close()
+        fusion = stack.processes["fusion"]
+        stack.stop()
+        assert fusion.returncode == 0
+        assert "checkpointed on stop frames_since_view=8" in stack.log_tail("fusion")
+    assert (tmp_path / "r1" / "s1" / "fusion.ckpt").is_file()
