@@ -47,3 +47,39 @@ def test_the_same_seed_gives_the_same_views(tiny_catalog, tmp_path):
     np.testing.assert_allclose(first["DC"], second["DC"], atol=1e-6)
     for key in ("CA", "PA", "n_pred"):
         assert first[key] == second[key], key
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_demo_and_its_whole_stack(tiny_catalog, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    from services.app.scan import STACK
+
+    command = [sys.executable, "-m", "services.app.cli", "demo", "--catalog", str(tiny_catalog.root),
+               "--renderer", "raycast", "--out", str(tmp_path)]
+    demo = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "RECOMPOSE_CACHE": str(tmp_path / "cache")})
+    try:
+        deadline = time.monotonic() + 180
+        logs = [tmp_path / "logs" / f"{name}{'-w0' if name in ('perception', 'retrieval') else ''}.log"
+                for name in STACK]
+        while not all(log.exists() and " started " in log.read_text() for log in logs):
+            assert time.monotonic() < deadline and demo.poll() is None, "the demo's stack did not come up"
+            time.sleep(0.5)
+        services = psutil.Process(demo.pid).children()
+        assert len(services) == len(STACK)
+        demo.send_signal(signal.SIGTERM)
+        code = demo.wait(timeout=30)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    assert code == 128 + signal.SIGTERM and "stopped by SIGTERM" in demo.stderr.read()
+    assert not [p.pid for p in services if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    for log in logs:
+        assert " stopping signal=SIGTERM" in log.read_text() and " stopped " in log.read_text(), log.name
