@@ -176,3 +176,14 @@ def test_sigterm_ends_a_call_to_an_expert_that_never_answers(router, tmp_path):
     output = service.output()
     assert code == 0, f"exit code {code} after {took_s:.1f} s\n{output}"
     assert "abandoned, stopping" in output and "Traceback" not in output
+
+
+def test_exit_process_does_not_wait_for_a_thread_that_never_ends():
+    script = ("import threading\n"
+              "from common.service_process import exit_process\n"
+              "threading.Thread(target=threading.Event().wait, name='held').start()\n"
+              "exit_process(3, grace_s=0.5)\n")
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    assert result.returncode == 3 and time.monotonic() - started < 15
+    assert "shutdown still running after 0.5 s; exiting with code 3" in result.stderr
