@@ -23,6 +23,9 @@ import zenoh
 from acl_site import eventually, free_port, make_site
 
 from common import acl, certs
+from common.config import DeploymentConfig, TransportConfig
+from common.transport import Bus, open_session
+from services.app.registry import SERVICES, service_class
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
 
@@ -73,6 +76,50 @@ def test_generated_config_loads_in_zenoh_and_denies_by_default(tmp_path):
     assert config["listen"]["endpoints"] == ["tls/10.0.0.2:7447"]
     with pytest.raises(ValueError, match="tls/"):
         acl.router_config(issued, issued[2], ["tcp/0.0.0.0:7447"], tmp_path)
+
+
+class _Recorded:
+    """A zenoh session (or its liveliness half) that notes (kind, key) of the calls in ``kinds``."""
+
+    def __init__(self, target, log: set, kinds: dict[str, str]):
+        self._target, self._log, self._kinds = target, log, kinds
+
+    def __getattr__(self, name):
+        attribute = getattr(self._target, name)
+        if name == "liveliness":
+            return lambda: _Recorded(attribute(), self._log, {"declare_subscriber": "watches", "get": "watches",
+                                                              "declare_token": "tokens"})
+        if name not in self._kinds:
+            return attribute
+
+        def call(key, *args, **kwargs):
+            self._log.add((self._kinds[name], str(key)))
+            return attribute(key, *args, **kwargs)
+        return call
+
+
+_SESSION_KINDS = {"get": "queries", "declare_subscriber": "subscribes", "declare_queryable": "serves",
+                  "put": "publishes", "declare_publisher": "publishes"}
+
+
+@pytest.mark.parametrize("name", sorted(SERVICES))
+def test_everything_a_real_service_declares_is_granted_to_its_role(router, name):
+    """Start the real service on a recording session: each key it uses must be in its TRAFFIC row."""
+    used: set[tuple[str, str]] = set()
+    session = open_session(TransportConfig(connect=[router.endpoint]))
+    service = service_class(name)(DeploymentConfig(robot="r1", scan="s1", health_period_s=0.2), None)
+    service.start(bus=Bus(_Recorded(session, used, _SESSION_KINDS), "r1", "s1"))
+    try:
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            service.step(0.05)
+    finally:
+        service.close()
+    grant = acl.TRAFFIC[service.name]
+    assert {kind for kind, _ in used} >= {"publishes", "tokens"}
+    refused = [(kind, key) for kind, key in sorted(used)
+               if not any(zenoh.KeyExpr(granted).includes(zenoh.KeyExpr(key)) for granted in getattr(grant, kind))]
+    assert not refused, f"{name} uses keys its ACL row does not grant: {refused}"
 
 
 # ---------------------------------------------------------------- a real router
