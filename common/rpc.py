@@ -5,8 +5,11 @@ Zenoh does not load-balance several queryables on one key, so each worker declar
 ``recompose/alive/<service>/<worker>``. A :class:`WorkerPool` tracks live workers through
 liveliness, sends each request to the live worker with the fewest requests outstanding from
 this caller, and when a worker times out or disappears (Zenoh ends the query as soon as the
-worker's session drops) retries on another one. With no live worker it fails at once with
-:class:`NoWorkers`. Replies are point-to-point, so callers of different robots share one pool
+worker's session drops; a query that times out ends with Zenoh's own error reply, which is no
+:class:`RpcError`) retries on another one, all within the call's one deadline: while untried
+workers remain, an attempt gets only its share of the time left, so a hung worker (alive to
+liveliness, never answering) costs a fraction of the deadline instead of all of it. With no
+live worker it fails at once with :class:`NoWorkers`. Replies are point-to-point, so callers of different robots share one pool
 without seeing each other's traffic. ``cancel`` ends every outstanding call at once with
 :class:`RpcCancelled`, so a stopping service does not wait out an expert's timeout.
 """
@@ -110,15 +113,18 @@ class WorkerPool:
                 self._changed.wait(remaining)
         return True
 
-    def _pick(self, tried: set[str]) -> str:
+    def _pick(self, tried: set[str]) -> tuple[str, int]:
+        """The least-loaded live worker not yet tried (any live one when all were), and how many
+        untried live workers there were, the one picked included."""
         with self._lock:
             if not self._live:
                 raise NoWorkers(f"no live {self.service} worker")
-            fresh = [w for w in self._live if w not in tried] or list(self._live)
+            untried = [w for w in self._live if w not in tried]
+            fresh = untried or list(self._live)
             least = min(self._outstanding.get(w, 0) for w in fresh)
             worker = self._rng.choice(sorted(w for w in fresh if self._outstanding.get(w, 0) == least))
             self._outstanding[worker] = self._outstanding.get(worker, 0) + 1
-            return worker
+            return worker, len(untried)
 
     def _release(self, worker: str) -> None:
         with self._lock:
@@ -126,30 +132,41 @@ class WorkerPool:
 
     def call(self, method: str, request: Message, reply_type: type[R], *,
              timeout_s: float | None = None) -> R:
-        """Send ``request`` to the least-loaded live worker and return its decoded reply.
+        """Send ``request`` to the least-loaded live worker and return its decoded reply, within
+        ``timeout_s`` (the pool's by default) for all attempts together.
 
         Raises NoWorkers (none alive), RemoteError (the worker rejected the request), or
-        RpcTimeout (every attempt timed out or lost its worker).
+        RpcTimeout (every attempt timed out or lost its worker, or the deadline passed).
         """
         with self._lock:
             self._seq += 1
             seq = self._seq
         payload = encode(request.stamped(self._robot, self._scan, seq))
-        timeout = self.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
         tried: set[str] = set()
         failures = []
-        for _ in range(self.attempts):
+        for attempt in range(self.attempts):
             self._check_cancelled(method)
-            worker = self._pick(tried)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            worker, untried = self._pick(tried)
             tried.add(worker)
+            # Share the time left with the workers still to try; the last one gets all of it.
+            attempt_timeout = remaining / max(1, min(self.attempts - attempt, untried))
             started = time.monotonic()
             try:
                 replies = self._session.get(keys.rpc(self.service, worker, method), payload=payload,
-                                            timeout=timeout, cancellation_token=self._cancel)
+                                            timeout=attempt_timeout, cancellation_token=self._cancel)
+                outcome = "gave no reply"
                 for reply in replies:
                     if reply.ok is not None:
                         return decode(reply.ok.payload.to_bytes(), reply_type)
-                    raise RemoteError(self._decode_error(reply.err.payload.to_bytes(), worker))
+                    error = self._worker_error(reply.err.payload.to_bytes())
+                    if error is not None:
+                        raise RemoteError(error)
+                    # Zenoh's own error reply: the query timed out (a hung or overloaded worker).
+                    outcome = f"ended with {reply.err.payload.to_bytes()[:80]!r}"
             except MessageError as exc:
                 raise RpcFailure(f"{worker} sent an invalid {reply_type.__name__}: {exc}") from exc
             except zenoh.ZError:
@@ -158,10 +175,10 @@ class WorkerPool:
             finally:
                 self._release(worker)
             self._check_cancelled(method)  # a cancelled get ends without replies
-            elapsed = time.monotonic() - started
-            failures.append(f"{worker} gave no reply after {elapsed:.2f} s")
+            failures.append(f"{worker} {outcome} after {time.monotonic() - started:.2f} s")
             log.warning("%s.%s: %s; retrying", self.service, method, failures[-1])
-        raise RpcTimeout(f"{self.service}.{method} failed {self.attempts} times: {'; '.join(failures)}")
+        raise RpcTimeout(f"{self.service}.{method} failed after {len(failures)} attempt(s) "
+                         f"within its deadline: {'; '.join(failures) or 'no time left'}")
 
     def cancel(self) -> None:
         """End every outstanding and future call of this pool with :class:`RpcCancelled`."""
@@ -172,11 +189,13 @@ class WorkerPool:
             raise RpcCancelled(f"{self.service}.{method}: cancelled, the caller is stopping")
 
     @staticmethod
-    def _decode_error(payload: bytes, worker: str) -> RpcError:
+    def _worker_error(payload: bytes) -> RpcError | None:
+        """The worker's RpcError in an error reply; None for an error reply that is not one (Zenoh
+        answers a timed-out query with its own, e.g. ``b"Timeout"``), which is retried."""
         try:
             return decode(payload, RpcError)
-        except MessageError as exc:
-            return RpcError(code="invalid_error_reply", detail=str(exc), worker=worker)
+        except MessageError:
+            return None
 
     def map(self, method: str, requests: Sequence[Message], reply_type: type[R], *,
             timeout_s: float | None = None, concurrency: int | None = None) -> list[R]:

@@ -105,3 +105,27 @@ def test_bad_request_gets_an_error_reply_and_worker_survives(pool_stack):
     assert pool.call("probe", Probe(payload=b"ok"), ProbeReply).payload == b"ok"
     pool.close()
     session.close()
+
+
+def test_a_hung_worker_is_routed_around_within_the_deadline(pool_stack):
+    """A SIGSTOPped worker stays alive to liveliness but never answers: Zenoh ends each query to it
+    with its own "Timeout" error reply, and the call goes on to a healthy worker in time."""
+    session, pool = _pool(pool_stack)
+    live = pool.workers()
+    assert len(live) >= 2
+    hung = pool_stack.processes[next(spec.label for spec in pool_stack.specs if spec.instance == live[0])]
+    hung.send_signal(signal.SIGSTOP)
+    try:
+        took, served = [], []
+        for i in range(6):
+            started = time.monotonic()
+            reply = pool.call("probe", Probe(payload=f"{i}".encode()), ProbeReply, timeout_s=4.0)
+            took.append(time.monotonic() - started)
+            served.append(reply.worker)
+            assert reply.payload == f"{i}".encode()
+        assert live[0] not in served
+        assert max(took) < 4.5  # the hung worker cost its share of the deadline, never all of it
+    finally:
+        hung.send_signal(signal.SIGCONT)
+        pool.close()
+        session.close()
