@@ -11,7 +11,19 @@ import sys
 import typer
 
 from common.extras import MissingExtra, needs
-from services.app.cli import bench, catalog, certs, dataset, demo, evaluate, prepare, scene, score, stack, train
+from services.app.cli import (
+    bench,
+    catalog,
+    certs,
+    dataset,
+    demo,
+    evaluate,
+    prepare,
+    scene,
+    score,
+    stack,
+    train,
+)
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_show_locals=False,
                   help="Online scene CAD recomposition by autonomous scanning.")
