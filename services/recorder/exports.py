@@ -27,6 +27,9 @@ from common.obb import OBB
 
 FLOOR_THICKNESS_M = 0.02
 WALL_THICKNESS_M = 0.05
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+"""The root transform from the room's frame (z up) to glTF's (y up): (x, y, z) -> (x, z, -y), a
+rotation of -90° about x, so a viewer shows the floor level and the room's +y as glTF's -z."""
 
 
 def layout_json(layout: Layout) -> dict[str, Any]:
@@ -110,7 +113,8 @@ def _box_mesh(center: np.ndarray, yaw_direction: np.ndarray, extents: np.ndarray
 
 
 def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
-    """The GLB bytes of a recomposition's layout and placed models.
+    """The GLB bytes of a recomposition's layout and placed models, y-up as glTF 2.0 requires
+    (the scene is built in the room's z-up frame and turned by :data:`Z_UP_TO_Y_UP`).
 
     A model missing from the catalog (or no catalog) is drawn as its fitted box, so every object
     of the recomposition is in the scene.
@@ -148,6 +152,7 @@ def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
                 + placed.translation
         mesh.visual.face_colors = colour
         scene.add_geometry(mesh, node_name=f"object_{placed.id}", geom_name=f"object_{placed.id}")
+    scene.apply_transform(Z_UP_TO_Y_UP)
     return scene.export(file_type="glb")
 
 

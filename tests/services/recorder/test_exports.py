@@ -6,6 +6,7 @@ import io
 import json
 
 import numpy as np
+import pytest
 import trimesh
 from planner_rooms import room_grid, room_layout
 
@@ -13,6 +14,8 @@ from common.geometry import yaw_to_quat
 from common.messages import NavGoal, PlacedObject, Recomposition, RobotPose, ViewDone
 from common.obb import OBB
 from services.recorder.exports import (
+    FLOOR_THICKNESS_M,
+    WALL_THICKNESS_M,
     category_colour,
     iteration_json,
     recomposition_file,
@@ -67,13 +70,29 @@ def test_glb_loads_back_with_every_object(tiny_catalog):
     assert "floor" in names and sum(n.startswith("wall_") for n in names) == 4
     chair = scene.geometry[scene.graph["object_3"][1]]
     chair_world = trimesh.transform_points(chair.vertices, scene.graph["object_3"][0])
-    assert np.allclose(chair_world.mean(axis=0)[:2], [1.0, 1.0], atol=0.15)
+    assert np.allclose(chair_world.mean(axis=0)[[0, 2]], [1.0, -1.0], atol=0.15)  # glTF's (x, -z) is the room's (x, y)
     assert np.allclose(chair.visual.face_colors[0], category_colour("chair"))
     table = scene.geometry[scene.graph["object_9"][1]]
     expected = np.array(tiny_catalog.get(recomposition.objects[1].cad_id).extents) * [1.2, 1.0, 1.0]
     assert np.allclose(table.extents, expected, atol=1e-3)
     without_catalog = trimesh.load(io.BytesIO(scene_glb(recomposition, None)), file_type="glb")
     assert sum(n.startswith("object_") for n in without_catalog.graph.nodes_geometry) == 3
+
+
+def test_glb_is_y_up_with_the_floor_level_and_the_walls_standing_along_y(tiny_catalog):
+    recomposition = _recomposition(tiny_catalog)
+    scene = trimesh.load(io.BytesIO(scene_glb(recomposition, tiny_catalog)), file_type="glb")
+    (x0, y0, z0), (x1, y1, z1) = scene.bounds
+    height = max(wall.height for wall in recomposition.layout.walls)
+    assert y1 - y0 == pytest.approx(height + FLOOR_THICKNESS_M, abs=1e-6)  # floor underside to wall tops
+    assert (x0, x1) == pytest.approx((-WALL_THICKNESS_M / 2, 4.0 + WALL_THICKNESS_M / 2), abs=1e-6)
+    assert (-z1, -z0) == pytest.approx((-WALL_THICKNESS_M / 2, 3.0 + WALL_THICKNESS_M / 2), abs=1e-6)
+    floor = scene.geometry[scene.graph["floor"][1]]
+    floor_world = trimesh.transform_points(floor.vertices, scene.graph["floor"][0])
+    assert np.ptp(floor_world[:, 1]) == pytest.approx(FLOOR_THICKNESS_M)  # level: thin along y only
+    table = scene.geometry[scene.graph["object_9"][1]]
+    table_world = trimesh.transform_points(table.vertices, scene.graph["object_9"][0])
+    assert table_world[:, 1].min() == pytest.approx(0.0, abs=0.02)  # stands on the floor, not beside it
 
 
 def test_topdown_is_a_png(tiny_catalog):
