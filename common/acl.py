@@ -104,6 +104,19 @@ TRAFFIC: dict[str, Grant] = {
 }
 """Every role's traffic on the router: the one table the ACL is generated from."""
 
+
+def for_robot(robot: str | None) -> dict[str, Grant]:
+    """:data:`TRAFFIC` with its per-robot keys (``recompose/*/...``) narrowed to robot id ``robot``
+    (None: any robot), for a router that serves one robot only."""
+    if robot is None:
+        return TRAFFIC
+    any_robot, one_robot = f"{keys.ROOT}/{ANY}/", f"{keys.ROOT}/{keys.check_name(robot, 'robot')}/"
+
+    def narrow(key_exprs: tuple[str, ...]) -> tuple[str, ...]:
+        return tuple(one_robot + k[len(any_robot):] if k.startswith(any_robot) else k for k in key_exprs)
+    return {role: Grant(**{f.name: narrow(getattr(grant, f.name)) for f in dataclasses.fields(Grant)})
+            for role, grant in TRAFFIC.items()}
+
 ROUTER_ROLE = "router"
 """The router's own certificate role: it serves TLS, it is not granted any traffic."""
 ROLES = (*TRAFFIC, ROUTER_ROLE)
@@ -131,9 +144,9 @@ def check_role(role: str) -> str:
     return role
 
 
-def rules_of(role: str) -> list[dict[str, Any]]:
+def rules_of(role: str, traffic: dict[str, Grant] = TRAFFIC) -> list[dict[str, Any]]:
     """The zenoh ACL rules of one role (ids ``<role> <kind> <flow>``)."""
-    grant = TRAFFIC[role]
+    grant = traffic[role]
     rules = []
     for kind, flows in _MESSAGES.items():
         key_exprs = list(getattr(grant, kind))
@@ -145,8 +158,9 @@ def rules_of(role: str) -> list[dict[str, Any]]:
     return rules
 
 
-def access_control(certificates: list[Issued]) -> dict[str, Any]:
-    """The router's ``access_control`` section for the live certificates among ``certificates``.
+def access_control(certificates: list[Issued], robot: str | None = None) -> dict[str, Any]:
+    """The router's ``access_control`` section for the live certificates among ``certificates``,
+    for robot id ``robot`` only, or any robot when None.
 
     Revoked common names get an explicit deny of everything, so a hand-added allow rule cannot
     let them back in.
@@ -158,7 +172,7 @@ def access_control(certificates: list[Issued]) -> dict[str, Any]:
         names = sorted(c.common_name for c in certificates if c.role == role and not c.revoked)
         if not names:
             continue
-        role_rules = rules_of(role)
+        role_rules = rules_of(role, for_robot(robot))
         rules += role_rules
         subjects.append({"id": role, "cert_common_names": names})
         policies.append({"id": role, "rules": [r["id"] for r in role_rules], "subjects": [role]})
@@ -177,8 +191,10 @@ def _tls(root_ca: Path, certificate: Path, private_key: Path, side: str) -> dict
             f"{side}_private_key": str(private_key), "enable_mtls": True}
 
 
-def router_config(certificates: list[Issued], router: Issued, listen: list[str], tls_dir: Path) -> dict[str, Any]:
-    """The robot router's zenoh config: TLS only, on ``listen`` only, with the generated ACL.
+def router_config(certificates: list[Issued], router: Issued, listen: list[str], tls_dir: Path,
+                  robot: str | None = None) -> dict[str, Any]:
+    """The robot router's zenoh config: TLS only, on ``listen`` only, with the generated ACL
+    (per-robot keys of robot id ``robot`` only, unless None).
 
     ``tls_dir`` is where the router's ``ca.pem``, ``router.pem`` and ``router-key.pem`` will be
     on the machine that runs it.
@@ -194,7 +210,7 @@ def router_config(certificates: list[Issued], router: Issued, listen: list[str],
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"link": {"tls": _tls(tls_dir / "ca.pem", tls_dir / f"{router.role}.pem",
                                            tls_dir / f"{router.role}-key.pem", "listen")}},
-        "access_control": access_control(certificates),
+        "access_control": access_control(certificates, robot),
     }
 
 
@@ -219,7 +235,8 @@ def write_config(path: Path, config: dict[str, Any], what: str) -> Path:
     return path
 
 
-def write_router_config(directory: Path, host: str, listen: list[str], tls_dir: Path) -> Path:
+def write_router_config(directory: Path, host: str, listen: list[str], tls_dir: Path,
+                        robot: str | None = None) -> Path:
     """Write ``<dir>/<host>/router.json5`` from the CA's index, with the newest live router
     certificate of ``host``, and remember these settings so issue and revoke regenerate it."""
     directory = Path(directory)
@@ -228,8 +245,8 @@ def write_router_config(directory: Path, host: str, listen: list[str], tls_dir: 
     if not routers:
         raise ValueError(f"no live router certificate for {host!r}: run `recompose certs issue router --host {host} "
                          "--ip <its address>` first")
-    config = router_config(everything, max(routers, key=lambda c: c.serial), listen, Path(tls_dir))
-    certs.set_router(directory, {"host": host, "listen": list(listen), "tls_dir": str(tls_dir)})
+    config = router_config(everything, max(routers, key=lambda c: c.serial), listen, Path(tls_dir), robot)
+    certs.set_router(directory, {"host": host, "listen": list(listen), "tls_dir": str(tls_dir), "robot": robot})
     return write_config(directory / host / "router.json5", config,
                         f"Router of {host}: mutual TLS on {', '.join(listen)} only, least-privilege ACL")
 
@@ -239,7 +256,8 @@ def refresh_router_config(directory: Path) -> Path | None:
     settings = certs.load_index(directory).get("router")
     if not settings:
         return None
-    return write_router_config(directory, settings["host"], settings["listen"], Path(settings["tls_dir"]))
+    return write_router_config(directory, settings["host"], settings["listen"], Path(settings["tls_dir"]),
+                               settings.get("robot"))
 
 
 def traffic_table() -> str:

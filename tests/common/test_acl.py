@@ -60,6 +60,15 @@ def test_the_recorder_only_reads():
     assert recorder.publishes == ("recompose/health/recorder/*",) and not recorder.serves and not recorder.queries
 
 
+def test_for_robot_narrows_per_robot_keys_only():
+    narrowed = acl.for_robot("robot1")
+    assert narrowed["capture"].publishes[0] == "recompose/robot1/sensor/rgbd"
+    assert narrowed["planner"].watches == ("recompose/robot1/alive/*", "recompose/alive/perception/*",
+                                           "recompose/alive/retrieval/*")
+    assert narrowed["perception"] == acl.TRAFFIC["perception"], "expert keys are shared by every robot"
+    assert acl.for_robot(None) is acl.TRAFFIC
+
+
 def test_generated_config_loads_in_zenoh_and_denies_by_default(tmp_path):
     from common.certs import Issued
 

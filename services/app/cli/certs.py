@@ -87,10 +87,13 @@ def write_acl(directory: DirOption,
               listen: Annotated[list[str], typer.Option(help="tls/<address>:<port> to listen on (repeatable); "
                                                              "the robot's address toward the workstation and "
                                                              "tls/127.0.0.1:7447 for its own services.")],
-              tls_dir: TlsDirOption = DEFAULT_TLS_DIR) -> None:
+              tls_dir: TlsDirOption = DEFAULT_TLS_DIR,
+              robot: Annotated[str | None, typer.Option(help="Grant per-robot topics of this robot id only "
+                                                             "(the deployment's `robot`); default any.")] = None,
+              ) -> None:
     """Write ``<dir>/<host>/router.json5``: TLS on ``--listen`` only, with the least-privilege ACL."""
     try:
-        written = acl.write_router_config(directory, host, listen, tls_dir)
+        written = acl.write_router_config(directory, host, listen, tls_dir, robot)
     except (FileNotFoundError, ValueError) as exc:
         raise typer.BadParameter(str(exc)) from exc
     typer.echo(f"wrote {written}: RECOMPOSE_ZENOH_CONFIG={tls_dir / 'router.json5'} recompose router")

@@ -29,7 +29,7 @@ def test_init_issue_acl_revoke_then_the_written_configs_run(tmp_path):
     _recompose("certs", "init", "--dir", ca)
     _recompose("certs", "issue", "router", "--host", "robot", "--ip", "127.0.0.1", "--dir", ca,
                "--tls-dir", str(tmp_path / "ca" / "robot"))
-    _recompose("certs", "acl", "--dir", ca, "--host", "robot", "--listen", endpoint,
+    _recompose("certs", "acl", "--dir", ca, "--host", "robot", "--listen", endpoint, "--robot", "r0",
                "--tls-dir", str(tmp_path / "ca" / "robot"))
     for role, host in (("capture", "robot"), ("planner", "ws")):
         _recompose("certs", "issue", role, "--host", host, "--connect", endpoint, "--dir", ca,
@@ -42,14 +42,18 @@ def test_init_issue_acl_revoke_then_the_written_configs_run(tmp_path):
     capture = open_session(TransportConfig(connect=[], zenoh_config=str(tmp_path / "ca" / "robot" / "capture.json5")))
     planner = open_session(TransportConfig(connect=[], zenoh_config=str(tmp_path / "ca" / "ws" / "planner.json5")))
     try:
-        goals = []
-        subscriber = capture.declare_subscriber("recompose/r0/nav/goal", goals.append)
-        deadline = time.monotonic() + 3.0
-        while not goals and time.monotonic() < deadline:
-            planner.put("recompose/r0/nav/goal", b"goal")
-            time.sleep(0.05)
-        assert goals, "the planner's goal did not reach capture through the generated configs"
-        subscriber.undeclare()
+        def goals_on(key_expr: str, wait_s: float) -> list:
+            goals = []
+            subscriber = capture.declare_subscriber(key_expr, goals.append)
+            deadline = time.monotonic() + wait_s
+            while not goals and time.monotonic() < deadline:
+                planner.put("recompose/r0/nav/goal", b"goal")
+                time.sleep(0.05)
+            subscriber.undeclare()
+            return goals
+
+        assert not goals_on("recompose/*/nav/goal", 0.6), "certs acl --robot r0 grants robot r0's topics only"
+        assert goals_on("recompose/r0/nav/goal", 3.0), "the planner's goal did not reach capture"
     finally:
         for session in (planner, capture, router):
             session.close()
