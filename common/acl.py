@@ -187,8 +187,13 @@ def access_control(certificates: list[Issued], robot: str | None = None) -> dict
 
 
 def _tls(root_ca: Path, certificate: Path, private_key: Path, side: str) -> dict[str, Any]:
-    return {"root_ca_certificate": str(root_ca), f"{side}_certificate": str(certificate),
-            f"{side}_private_key": str(private_key), "enable_mtls": True}
+    """Mutual TLS; a link closes when the certificate on either end expires, and a client checks
+    the router's name against the address it dials."""
+    tls = {"root_ca_certificate": str(root_ca), f"{side}_certificate": str(certificate),
+           f"{side}_private_key": str(private_key), "enable_mtls": True, "close_link_on_expiration": True}
+    if side == "connect":
+        tls["verify_name_on_connect"] = True
+    return tls
 
 
 def router_config(certificates: list[Issued], router: Issued, listen: list[str], tls_dir: Path,
