@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from common import keys
+from common.atomic import write_atomic
 from common.config import from_dict, service_config
 from common.logs import event
 from common.messages import NavGoal, NavStatus, Odometry, RGBDFrame, RobotPose, ViewDone
@@ -85,21 +86,29 @@ class CaptureService(Service):
         self.subscribe(keys.NAV_GOAL, NavGoal, self.on_goal, capacity=4)
 
     def _restore(self) -> None:
+        """Resume from the checkpoint; one that cannot be read (truncated, edited, of another
+        layout) is set aside as ``capture.json.bad`` with a warning, and capture starts clean."""
         if not self.checkpoint.exists():
             return
-        saved = json.loads(self.checkpoint.read_text())
-        self.last_iteration = int(saved["iteration"])
-        self.odometry_base = Odometry(**saved["odometry"])
-        self.backend.restore(RobotPose(**saved["pose"]), float(saved["camera_pitch"]))
+        try:
+            saved = json.loads(self.checkpoint.read_text())
+            iteration = int(saved["iteration"])
+            odometry = Odometry(**saved["odometry"])
+            pose, pitch = RobotPose(**saved["pose"]), float(saved["camera_pitch"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            aside = self.checkpoint.with_name(self.checkpoint.name + ".bad")
+            self.checkpoint.replace(aside)
+            event(self.log, logging.WARNING, "unreadable checkpoint set aside; starting clean", path=str(aside),
+                  error=f"{type(exc).__name__}: {exc}")
+            return
+        self.last_iteration, self.odometry_base = iteration, odometry
+        self.backend.restore(pose, pitch)
         event(self.log, logging.INFO, "restored", iteration=self.last_iteration, **saved["pose"])
 
     def _save(self) -> None:
-        self.checkpoint.parent.mkdir(parents=True, exist_ok=True)
-        temporary = self.checkpoint.with_suffix(".tmp")
-        temporary.write_text(json.dumps({"iteration": self.last_iteration, "pose": asdict(self.backend.pose),
-                                         "odometry": asdict(self.odometry()),
-                                         "camera_pitch": self.backend.camera_pitch}))
-        temporary.replace(self.checkpoint)
+        write_atomic(self.checkpoint, json.dumps({
+            "iteration": self.last_iteration, "pose": asdict(self.backend.pose), "odometry": asdict(self.odometry()),
+            "camera_pitch": self.backend.camera_pitch}).encode())
 
     def odometry(self) -> Odometry:
         """Cumulative odometry of the scan (across restarts)."""

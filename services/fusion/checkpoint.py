@@ -13,15 +13,14 @@ as ``{"__ndarray__": dtype, "shape", "data"}`` maps (little-endian, C order).
 from __future__ import annotations
 
 import hashlib
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import msgpack
 import numpy as np
 
+from common.atomic import write_atomic
 from common.paths import state_dir
 
 FORMAT = 1
@@ -82,26 +81,6 @@ def unpack_state(payload: bytes, robot: str, scan: str) -> dict[str, Any]:
         raise ValueError(f"checkpoint of robot {content.get('robot')!r} scan {content.get('scan')!r}, "
                          f"expected {robot!r} {scan!r}")
     return content["state"]
-
-
-def write_atomic(path: Path, payload: bytes) -> None:
-    """Replace ``path`` with ``payload`` atomically (temporary file, fsync, rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            handle.write(payload)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    directory = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory)
-    finally:
-        os.close(directory)
 
 
 def save_checkpoint(path: Path, robot: str, scan: str, state: dict[str, Any]) -> int:

@@ -14,8 +14,6 @@ placed catalog model, R·(s ⊙ x) + t, coloured by category; nodes are named ``
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -81,14 +79,6 @@ def recomposition_from_json(record: dict[str, Any]) -> Recomposition:
     return Recomposition(iteration=int(record["iteration"]), objects=objects,
                          layout=Layout(floor=np.asarray(layout["floor"], dtype=float).reshape(-1, 2),
                                        floor_z=float(layout["floor_z"]), walls=walls))
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (never a half-written file)."""
-    path = Path(path)
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_bytes(data)
-    os.replace(temporary, path)
 
 
 def category_colour(category: str) -> np.ndarray:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from common import keys
+from common.atomic import write_atomic
 from common.catalog import Catalog, CatalogNotFound
 from common.codec import MessageError, decode
 from common.config import service_config
@@ -29,7 +30,6 @@ from services.recorder.exports import (
     recomposition_file,
     recomposition_from_json,
     scene_glb,
-    write_atomic,
 )
 from services.recorder.recording import McapRecording
 from services.recorder.topdown import topdown_png

@@ -105,3 +105,29 @@ def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, 
         goals.put(NavGoal(iteration=0))  # an older goal: ignored
         assert bus.inbox.get(timeout=1.5) is None
         bus.close()
+
+
+def test_an_unreadable_checkpoint_is_set_aside_and_capture_starts_clean(small_room, tiny_catalog, tmp_path):
+    spec, path = small_room
+    checkpoint = tmp_path / "r1" / "s1" / "capture.json"
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.write_text('{"iteration": 7, "pose": {"x": 1.5, "y"')  # cut short by a crash
+    services = {"capture": {"checkpoint_dir": str(tmp_path),
+                            "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast"}}}
+    with Stack(DeploymentConfig(robot="r1", scan="s1", services=services), [ServiceSpec("capture")],
+               restart=False, log_dir=tmp_path / "logs") as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        bus = Bus(session, "r1", "s1")
+        bus.subscribe(keys.topic("r1", keys.RGBD), "frame", capacity=8)
+        bus.subscribe(keys.topic("r1", keys.NAV_STATUS), "status")
+        bus.subscribe(keys.topic("r1", keys.VIEW), "view")
+        time.sleep(0.5)
+        Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1").put(NavGoal(iteration=0))
+        _, _, views = _collect(bus, 0)  # goal 0 is not "already executed": iteration 7 was not restored
+        assert (views[0].pose.x, views[0].pose.y) == pytest.approx((spec.robot_start.x, spec.robot_start.y))
+        bus.close()
+        session.close()
+        assert stack.processes["capture"].poll() is None
+    assert (tmp_path / "r1" / "s1" / "capture.json.bad").read_text().startswith('{"iteration": 7')
+    assert '"iteration": 0' in checkpoint.read_text()  # the clean start's own checkpoint
+    assert "unreadable checkpoint set aside" in (tmp_path / "logs" / "capture.log").read_text()

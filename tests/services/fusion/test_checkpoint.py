@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.atomic import write_atomic
 from common.codec import encode
 from services.fusion.checkpoint import (
     checkpoint_path,
@@ -13,7 +14,6 @@ from services.fusion.checkpoint import (
     pack_state,
     save_checkpoint,
     unpack_state,
-    write_atomic,
 )
 from services.fusion.scene import FusionConfig, SceneFusion
 
