@@ -23,7 +23,12 @@ DEFAULT_TLS_DIR = Path("/etc/recompose/tls")
 
 
 def _refresh(directory: Path) -> None:
-    written = acl.refresh_router_config(directory)
+    """Regenerate the router config after an issue or a revocation, and say what to do next."""
+    try:
+        written = acl.refresh_router_config(directory)
+    except ValueError as exc:  # e.g. the router's own certificate was just revoked
+        typer.echo(f"router config not regenerated: {exc}", err=True)
+        return
     if written is not None:
         typer.echo(f"wrote {written}: copy it to the robot and restart its router to apply it", err=True)
     else:
