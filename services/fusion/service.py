@@ -3,9 +3,9 @@
 Per robot. It integrates every ``sensor/rgbd`` RGBDFrame as it comes (a frame that would corrupt
 the memory is rejected with its reason, counted in ``rejected_frames`` and logged; frames the codec
 already refuses are the runtime's ``rejected``). On ``sensor/view`` ViewDone k it runs the per-view
-work, publishes SceneState(iteration=k) on ``fusion/state`` (congestion control BLOCK, it is
-large), answers queries on ``fusion/state`` with the latest state, and checkpoints its memory to
-``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt``; on stop it finishes a view still waiting for its
+work, checkpoints its memory to ``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt`` and then
+publishes SceneState(iteration=k) on ``fusion/state`` (congestion control BLOCK, it is large), and
+answers queries on ``fusion/state`` with the latest state; on stop it finishes a view still waiting for its
 frames, or checkpoints the frames that came since the last view. On start it restores that
 checkpoint when one of this robot and scan exists, so a fusion killed mid-scan comes back with the
 state of its last view. A ViewDone for a view already fused (a duplicate after a restart) republishes the latest
@@ -110,10 +110,12 @@ class FusionService(Service):
         started = time.perf_counter()
         state = self.fusion.finish_view(view)
         finished = time.perf_counter()
-        self.state_publisher.put(state)
-        self.counters["views"] += 1
+        # Checkpoint first: killed in between, the restarted fusion holds this view and answers the
+        # ViewDone sent again with it; published first, the view could be seen and then lost.
         size = (save_checkpoint(self.checkpoint_file, self.robot, self.scan, self.fusion.to_state())
                 if self.config.checkpoint else 0)
+        self.state_publisher.put(state)
+        self.counters["views"] += 1
         event(self.log, logging.INFO, "view fused", iteration=view.iteration, frames=self._frames_in_view,
               expected_frames=view.last_seq - view.first_seq + 1, objects=len(state.objects),
               bytes_held=state.bytes_held, walls=len(state.layout.walls),
