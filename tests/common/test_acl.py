@@ -262,6 +262,23 @@ def test_plain_tcp_is_not_served(site):
         zenoh.open(zenoh.Config.from_json5(json.dumps(config))).close()
 
 
+def test_the_deny_of_a_revoked_name_beats_a_hand_added_allow(site):
+    config = json.loads((site.directory / "robot" / "router.json5").read_text().split("\n", 1)[1])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    config["listen"]["endpoints"] = [endpoint]
+    subjects = {s["id"]: s for s in config["access_control"]["subjects"]}
+    subjects["planner"]["cert_common_names"] += [n for n in subjects["revoked"]["cert_common_names"]
+                                                 if n.startswith("planner@")]
+    goals = []
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(config))), site.open("capture", endpoint) as capture, \
+            site.open("revoked-planner", endpoint) as revoked, site.open("planner", endpoint) as planner:
+        capture.declare_subscriber("recompose/r0/nav/goal", lambda s: goals.append(s.payload.to_bytes()))
+        assert not eventually(lambda: revoked.put("recompose/r0/nav/goal", b"revoked") or bool(goals),
+                              DENIED_WAIT_S * 2)
+        assert eventually(lambda: planner.put("recompose/r0/nav/goal", b"live") or bool(goals), ALLOWED_WAIT_S)
+        assert set(goals) == {b"live"}
+
+
 def test_a_revocation_applies_when_the_router_restarts_with_the_regenerated_config(tmp_path):
     site = make_site(tmp_path / "ca")
     capture, fusion, planner = site.open("capture"), site.open("fusion"), site.open("planner")
