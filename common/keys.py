@@ -20,6 +20,9 @@ FUSION_STATE = "fusion/state"
 RECOMPOSITION = "recomposition"
 INTEREST = "planner/interest"
 SCAN_DONE = "scan/done"
+CONTROL_TOPICS = frozenset({NAV_GOAL, NAV_STATUS, VIEW, SCAN_DONE})
+"""The scan loop's control topics: one lost message stalls the scan, so they go reliably and
+ahead of frames (see common.transport.Publisher)."""
 
 TOPICS = (RGBD, VIEW, NAV_GOAL, NAV_STATUS, FUSION_STATE, RECOMPOSITION, INTEREST, SCAN_DONE)
 """Every per-robot topic."""

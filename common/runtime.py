@@ -139,8 +139,10 @@ class Service:
         self._require_bus().serve(key, key, capacity=8)
 
     def publisher(self, topic: str, *, large: bool = False) -> Publisher:
-        """A publisher on this robot's ``topic``."""
-        publisher = self._require_bus().publisher(keys.topic(self.robot, topic), large=large)
+        """A publisher on this robot's ``topic``; a control topic (keys.CONTROL_TOPICS) is published
+        reliably and ahead of frames."""
+        publisher = self._require_bus().publisher(keys.topic(self.robot, topic), large=large,
+                                                  control=topic in keys.CONTROL_TOPICS)
         self._publishers.append(publisher)
         return publisher
 

@@ -11,7 +11,10 @@ Rules this module enforces so services do not have to remember them:
   FIFO channel, drained by a pump thread of ours into the service's bounded :class:`Inbox`
   (a full inbox blocks the pump, which back-pressures Zenoh instead of dropping);
 - large samples (frames, clouds) are published with congestion control BLOCK, because DROP
-  silently loses large fragmented messages;
+  silently loses large fragmented messages, at a low priority;
+- control messages (the scan loop's goals, statuses, views and its end: losing one stalls the
+  scan) are published reliably, with BLOCK, express and the highest interactive priority, so
+  they overtake frames instead of being dropped behind them;
 - publishers stamp every message's header (robot, scan, stamp, seq).
 """
 
@@ -157,13 +160,23 @@ def start_pump(channel: Any, inbox: Inbox, route: Any, unwrap: Callable[[Any], D
 class Publisher:
     """A typed publisher: stamps the header and encodes each message."""
 
-    def __init__(self, session: zenoh.Session, key: str, robot: str, scan: str, *, large: bool = False):
+    def __init__(self, session: zenoh.Session, key: str, robot: str, scan: str, *, large: bool = False,
+                 control: bool = False):
+        if large and control:
+            raise ValueError(f"{key}: a publisher is large or control, not both")
         self.key = key
         self._robot, self._scan = robot, scan
         self._seq = 0
         self._lock = threading.Lock()
-        control = zenoh.CongestionControl.BLOCK if large else zenoh.CongestionControl.DROP
-        self._publisher = session.declare_publisher(key, congestion_control=control)
+        if control:
+            self._publisher = session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.INTERACTIVE_HIGH,
+                express=True, reliability=zenoh.Reliability.RELIABLE)
+        elif large:
+            self._publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                        priority=zenoh.Priority.DATA_LOW)
+        else:
+            self._publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
         self.published = 0
 
     def put(self, msg: Message) -> int:
@@ -188,8 +201,8 @@ class Bus:
         self.inbox = inbox or Inbox()
         self._entities: list[Any] = []
 
-    def publisher(self, key: str, *, large: bool = False) -> Publisher:
-        publisher = Publisher(self.session, key, self.robot, self.scan, large=large)
+    def publisher(self, key: str, *, large: bool = False, control: bool = False) -> Publisher:
+        publisher = Publisher(self.session, key, self.robot, self.scan, large=large, control=control)
         self._entities.append(publisher)
         return publisher
 

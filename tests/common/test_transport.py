@@ -9,12 +9,13 @@ import time
 import numpy as np
 import pytest
 import stack_services  # tests/support, on sys.path via conftest
+import zenoh
 
 from common import keys
 from common.codec import decode
-from common.config import TransportConfig
+from common.config import DeploymentConfig, TransportConfig
 from common.messages import NavGoal, RGBDFrame, RobotPose
-from common.transport import Bus, Inbox, alive_now, wait_alive, zenoh_config
+from common.transport import Bus, Inbox, Publisher, alive_now, wait_alive, zenoh_config
 
 
 def test_zenoh_config_defaults_are_loopback_without_multicast():
@@ -118,3 +119,28 @@ def test_inbox_back_pressure_blocks_then_releases():
     assert inbox.get(timeout=1).route == "a"
     assert done.wait(2)
     assert inbox.get(timeout=1).route == "b"
+
+
+def test_control_topics_go_reliably_ahead_of_frames(session_factory):
+    session = session_factory()
+    settings = {}
+    for topic in keys.TOPICS:
+        large = topic in (keys.RGBD, keys.FUSION_STATE, keys.RECOMPOSITION, keys.INTEREST)
+        publisher = Publisher(session, keys.topic("r1", topic), "r1", "s1", large=large,
+                              control=topic in keys.CONTROL_TOPICS)._publisher
+        settings[topic] = (publisher.congestion_control, publisher.priority)
+        publisher.undeclare()
+    block, drop = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
+    for topic in (keys.NAV_GOAL, keys.NAV_STATUS, keys.VIEW, keys.SCAN_DONE):
+        assert settings[topic] == (block, zenoh.Priority.INTERACTIVE_HIGH), topic
+    assert settings[keys.RGBD] == (block, zenoh.Priority.DATA_LOW)
+    assert all(settings[t][1] != zenoh.Priority.INTERACTIVE_HIGH for t in keys.TOPICS if t not in keys.CONTROL_TOPICS)
+    assert all(settings[t][0] != drop for t in keys.CONTROL_TOPICS)
+    with pytest.raises(ValueError, match="large or control"):
+        Publisher(session, "recompose/r1/x", "r1", "s1", large=True, control=True)
+    echo = stack_services.GoalEcho(DeploymentConfig(robot="r1", scan="s1"))  # a service's own publishers
+    echo.start(Bus(session, "r1", "s1"))
+    try:
+        assert echo.status._publisher.priority == zenoh.Priority.INTERACTIVE_HIGH
+    finally:
+        echo.close()
