@@ -44,22 +44,24 @@ class Traffic:
 
 TOPIC_TRAFFIC = (
     Traffic(keys.RGBD, messages.RGBDFrame, ("capture",), ("fusion",),
-            "Every frame of a view (and on the way, when configured); congestion control BLOCK."),
+            "Every frame of a view (and on the way, when configured); congestion control BLOCK, priority "
+            "DATA_LOW."),
     Traffic(keys.VIEW, messages.ViewDone, ("capture",), ("fusion", "monitor"),
-            "After the last frame of view k."),
+            "After the last frame of view k. Control: reliable, BLOCK, express, priority INTERACTIVE_HIGH."),
     Traffic(keys.NAV_GOAL, messages.NavGoal, ("planner",), ("capture", "monitor"),
-            "Goal 0 has an empty path: capture where the robot stands."),
+            "Goal 0 has an empty path: capture where the robot stands. Control (as `sensor/view`)."),
     Traffic(keys.NAV_STATUS, messages.NavStatus, ("capture",), ("planner",),
-            "`moving`, then `reached` or `failed`."),
+            "`moving`, then `reached` or `failed`. Control (as `sensor/view`)."),
     Traffic(keys.FUSION_STATE, messages.SceneState, ("fusion",), ("planner",),
-            "After view k; congestion control BLOCK. Also a queryable: a `get` on this key is answered "
+            "After view k; congestion control BLOCK, priority DATA_LOW. Also a queryable: a `get` on this key is answered "
             "with the latest SceneState (or an RpcError `unavailable` before the first view)."),
     Traffic(keys.RECOMPOSITION, messages.Recomposition, ("planner",), ("monitor",),
-            "After scene state k; congestion control BLOCK."),
+            "After scene state k; congestion control BLOCK, priority DATA_LOW."),
     Traffic(keys.INTEREST, messages.Interest, ("planner",), (),
-            "After scene state k, for viewers and the recording; congestion control BLOCK."),
+            "After scene state k, for viewers and the recording; congestion control BLOCK, "
+            "priority DATA_LOW."),
     Traffic(keys.SCAN_DONE, messages.ScanDone, ("planner",), ("monitor",),
-            "Once; the recorder then writes the scan's outputs."),
+            "Once; the recorder then writes the scan's outputs. Control (as `sensor/view`)."),
 )
 """The per-robot topics, in scan-loop order. The recorder records all of them."""
 
