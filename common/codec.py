@@ -13,11 +13,17 @@ language that has a msgpack library:
 - nested records (an OBB, a wall, an object) as maps of their fields; lists as arrays;
   optional fields as ``nil`` when absent.
 
-Decoding validates the type name, the version, every field's presence and type, array dtypes,
-shapes (named dimensions such as ``H`` must agree within a record), per-dimension and total
-size caps, finiteness of float arrays and scalars, and scalar bounds. Whatever is wrong, the one
-error that escapes is :class:`MessageError`, with a message that names the field and says what
-was expected and what came. Decoded arrays are read-only views of the received buffer (no copy).
+Decoding reads the payload against the schema of the type it names, one msgpack item at a time,
+so that what the schema does not allow is never built: an unknown or repeated key is rejected
+before its value is parsed, a map or list longer than its field allows before its first entry,
+and a payload larger than its type can need, a bin longer than its type's largest array, or
+more entries than :data:`MAX_MESSAGE_ITEMS` in one message, as soon as they show. It validates
+the type name, the version (an int, exactly), every field's presence and type (a bool is not an
+int), array dtypes, shapes (named dimensions such as ``H`` must agree within a record),
+per-dimension and total size caps, finiteness of float arrays and scalars, and scalar bounds.
+Whatever is wrong, the one error that escapes is :class:`MessageError`, with a message that
+names the field and says what was expected and what came. Decoded arrays are read-only views of
+the bytes read for them (no further copy).
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ MAX_LIST_ITEMS = 100_000
 """Longest list field."""
 MAX_STRING_CHARS = 65_536
 """Longest string field."""
+MAX_MESSAGE_ITEMS = 1 << 17
+"""Most map entries and list items in one message, all nesting levels together."""
 
 
 class MessageError(ValueError):
@@ -194,6 +202,12 @@ def encode(msg: Message) -> bytes:
 
 
 # ---------------------------------------------------------------- decoding
+#
+# The decoder never lets msgpack build a value it has not asked for. A schema-driven reader
+# walks the payload one item at a time: it reads a map's or an array's header, checks the
+# count against what the schema allows there (and against the message's item budget) before
+# reading one entry, rejects an unknown key before its value is parsed, and only hands whole
+# values to msgpack for scalars, strs and bins, whose sizes the Unpacker caps per message type.
 
 
 def _fail(path: str, what: str) -> typing.NoReturn:
@@ -205,15 +219,150 @@ def _describe(value: Any) -> str:
     return f"{type(value).__name__} {text[:40]}{'...' if len(text) > 40 else ''}"
 
 
-def _decode_array(raw: Any, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
-    if not isinstance(raw, dict) or set(raw) != {"dtype", "shape", "data"}:
-        _fail(path, f"expected an array map with keys dtype, shape, data; got {_describe(raw)}")
+def _kinds() -> tuple[str, ...]:
+    """The msgpack kind of an item by its first byte."""
+    kinds = ["int"] * 256
+    for first, last, kind in ((0x80, 0x8f, "map"), (0x90, 0x9f, "array"), (0xa0, 0xbf, "str"),
+                              (0xc0, 0xc0, "nil"), (0xc1, 0xc1, "invalid"), (0xc2, 0xc3, "bool"),
+                              (0xc4, 0xc6, "bin"), (0xc7, 0xc9, "ext"), (0xca, 0xcb, "float"),
+                              (0xd4, 0xd8, "ext"), (0xd9, 0xdb, "str"), (0xdc, 0xdd, "array"),
+                              (0xde, 0xdf, "map")):
+        kinds[first:last + 1] = [kind] * (last - first + 1)
+    return tuple(kinds)
+
+
+_KIND = _kinds()
+"""msgpack kind of each first byte: int, map, array, str, nil, bool, bin, ext, float, invalid."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What one message type's payload may hold, derived from its schema (see :func:`limits_of`)."""
+
+    max_bytes: int
+    """Largest legal payload of the type (bytes), at most MAX_MESSAGE_BYTES."""
+    max_items: int
+    """Most map entries and array items in all, at most MAX_MESSAGE_ITEMS."""
+    max_bin_len: int
+    """Longest bin: the type's largest array field (or bytes field), in bytes."""
+
+
+_KEY_BYTES = 5 + 4 * MAX_STRING_CHARS
+"""Largest wire size of a str (and so of a dict key), bytes."""
+
+
+def _bound(hint: Any, meta: Any) -> tuple[int, int, int]:
+    """(largest wire bytes, most items, longest bin) of a value of this field."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return _bound(next(a for a in typing.get_args(hint) if a is not type(None)), meta)
+    if "array" in meta:
+        spec: ArraySpec = meta["array"]
+        sizes = [d if isinstance(d, int) else MAX_ARRAY_DIM for d in spec.shape]
+        data = min(math.prod(sizes), MAX_ARRAY_ELEMENTS) * np.dtype(spec.dtype).itemsize
+        return 64 + 9 * len(sizes) + data, 3 + len(sizes), data
+    origin = typing.get_origin(hint)
+    if origin is list:
+        size, items, longest = _bound(typing.get_args(hint)[0], {})
+        return 5 + MAX_LIST_ITEMS * size, MAX_LIST_ITEMS * (1 + items), longest
+    if origin is dict:
+        size, items, longest = _bound(typing.get_args(hint)[1], {})
+        return 5 + MAX_LIST_ITEMS * (_KEY_BYTES + size), MAX_LIST_ITEMS * (1 + items), longest
+    if dataclasses.is_dataclass(hint):
+        return _record_bound(hint)
+    if hint is str:
+        return _KEY_BYTES, 0, 0
+    if hint is bytes:
+        return MAX_MESSAGE_BYTES, 0, MAX_MESSAGE_BYTES
+    return 9, 0, 0
+
+
+def _record_bound(cls: type) -> tuple[int, int, int]:
+    size, items, longest = 5, 0, 0
+    for name, hint, meta, _ in _plan(cls):
+        if name == "header":
+            continue
+        field_size, field_items, field_longest = _bound(hint, meta)
+        size, items, longest = size + 5 + len(name) + field_size, items + 1 + field_items, max(longest, field_longest)
+    return size, items, longest
+
+
+@functools.cache
+def limits_of(cls: type[Message]) -> Limits:
+    """The decoding limits of a message type: its largest legal payload, item count and bin."""
+    size, items, longest = _record_bound(cls)
+    header = 5 + 2 * _KEY_BYTES + 4 * 20
+    return Limits(max_bytes=min(size + header, MAX_MESSAGE_BYTES),
+                  max_items=min(items + len(HEADER_KEYS), MAX_MESSAGE_ITEMS),
+                  max_bin_len=min(longest, MAX_MESSAGE_BYTES))
+
+
+class _Reader:
+    """A cursor over one payload that reads a msgpack item only when the schema asks for it."""
+
+    def __init__(self, payload: bytes | bytearray | memoryview, max_bin_len: int, max_items: int):
+        self._bytes = memoryview(payload).cast("B")
+        self._unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=max(len(self._bytes), 1),
+                                          max_bin_len=max_bin_len, max_str_len=4 * MAX_STRING_CHARS,
+                                          max_array_len=0, max_map_len=0, max_ext_len=0)
+        self._unpacker.feed(self._bytes)
+        self.items_left = self.max_items = max_items
+
+    def kind(self, path: str) -> str:
+        """The msgpack kind of the next item."""
+        offset = self._unpacker.tell()
+        if offset >= len(self._bytes):
+            _fail(path, "payload ends early")
+        return _KIND[self._bytes[offset]]
+
+    def at_end(self) -> bool:
+        return self._unpacker.tell() == len(self._bytes)
+
+    def _header(self, kind: str, path: str, most: int | None, what: str, spend: int | None = None) -> int:
+        found = self.kind(path)
+        if found != kind:
+            _fail(path, f"expected {what}, got a msgpack {found}")
+        count = self._unpacker.read_map_header() if kind == "map" else self._unpacker.read_array_header()
+        if most is not None and count > most:
+            _fail(path, f"expected {what} of at most {most} entries, got {count}")
+        self.items_left -= count if spend is None else min(count, spend)
+        if self.items_left < 0:
+            _fail(path, f"the message holds more than {self.max_items} map entries and list items")
+        return count
+
+    def map_header(self, path: str, most: int, what: str = "a map") -> int:
+        return self._header("map", path, most, what)
+
+    def array_header(self, path: str, most: int, what: str = "a list") -> int:
+        return self._header("array", path, most, what)
+
+    def record_header(self, path: str, keys: int, what: str) -> int:
+        """A record's map header. Its count is not checked here: past ``keys`` entries some key
+        must be unknown or repeated, and the caller rejects that key by name."""
+        return self._header("map", path, None, what, spend=keys)
+
+    def scalar(self, path: str) -> Any:
+        """The next item, which must not be a map or an array."""
+        kind = self.kind(path)
+        if kind in ("map", "array"):
+            _fail(path, f"expected a scalar, got a msgpack {kind}")
+        return self._unpacker.unpack()
+
+    def key(self, path: str) -> str:
+        """The next map key, which must be a str."""
+        kind = self.kind(path)
+        if kind != "str":
+            _fail(path, f"keys must be str, got a msgpack {kind}")
+        return self._unpacker.unpack()
+
+    def skip(self) -> None:
+        self._unpacker.skip()
+
+
+def _check_array(raw: dict, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
     expected = np.dtype(spec.dtype).newbyteorder("<")
     if raw["dtype"] != expected.str and not (expected.itemsize == 1 and raw["dtype"] == expected.name):
         _fail(path, f"expected dtype {expected.str}, got {_describe(raw['dtype'])}")
     shape = raw["shape"]
-    if not isinstance(shape, list) or len(shape) != len(spec.shape):
-        _fail(path, f"expected a shape of {len(spec.shape)} dims {spec.shape}, got {_describe(shape)}")
     for i, (size, want) in enumerate(zip(shape, spec.shape, strict=True)):
         if type(size) is not int or not 0 <= size <= MAX_ARRAY_DIM:
             _fail(path, f"dim {i} must be an int in [0, {MAX_ARRAY_DIM}], got {_describe(size)}")
@@ -236,6 +385,30 @@ def _decode_array(raw: Any, spec: ArraySpec, dims: dict[str, int], path: str) ->
     if expected.byteorder == "<" and sys.byteorder == "big":  # pragma: no cover - big-endian hosts
         array = array.astype(expected.newbyteorder("="))
     return array
+
+
+ARRAY_KEYS = ("dtype", "shape", "data")
+"""The keys of an array map."""
+
+
+def _read_array(reader: _Reader, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
+    what = "an array map with keys dtype, shape, data"
+    if reader.map_header(path, len(ARRAY_KEYS), what) != len(ARRAY_KEYS):
+        _fail(path, f"expected {what}")
+    raw: dict[str, Any] = {}
+    for _ in ARRAY_KEYS:
+        key = reader.key(path)
+        if key not in ARRAY_KEYS or key in raw:
+            _fail(path, f"expected {what}, got key {_describe(key)}")
+        if key == "shape":
+            ndim = len(spec.shape)
+            count = reader.array_header(f"{path}.shape", ndim, f"a shape of {ndim} dims {spec.shape}")
+            if count != ndim:
+                _fail(path, f"expected a shape of {ndim} dims {spec.shape}, got {count} dims")
+            raw[key] = [reader.scalar(f"{path}.shape") for _ in range(count)]
+        else:
+            raw[key] = reader.scalar(f"{path}.{key}")
+    return _check_array(raw, spec, dims, path)
 
 
 def _decode_scalar(raw: Any, kind: type, bounds: ScalarSpec | None, path: str) -> Any:
@@ -271,31 +444,29 @@ def _decode_scalar(raw: Any, kind: type, bounds: ScalarSpec | None, path: str) -
     return value
 
 
-def _decode_typed(raw: Any, hint: Any, meta: Any, path: str, dims: dict[str, int]) -> Any:
+def _read_typed(reader: _Reader, hint: Any, meta: Any, path: str, dims: dict[str, int]) -> Any:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
-        options = [a for a in typing.get_args(hint) if a is not type(None)]
-        if raw is None:
-            return None
-        return _decode_typed(raw, options[0], meta, path, dims)
+        if reader.kind(path) == "nil":
+            return reader.scalar(path)
+        option = next(a for a in typing.get_args(hint) if a is not type(None))
+        return _read_typed(reader, option, meta, path, dims)
     if "array" in meta:
-        return _decode_array(raw, meta["array"], dims, path)
+        return _read_array(reader, meta["array"], dims, path)
     if origin is list:
         (item,) = typing.get_args(hint)
-        if not isinstance(raw, list) or len(raw) > MAX_LIST_ITEMS:
-            _fail(path, f"expected a list of at most {MAX_LIST_ITEMS} items, got {_describe(raw)}")
-        return [_decode_typed(v, item, {}, f"{path}[{i}]", {}) for i, v in enumerate(raw)]
+        count = reader.array_header(path, MAX_LIST_ITEMS)
+        return [_read_typed(reader, item, {}, f"{path}[{i}]", {}) for i in range(count)]
     if origin is dict:
         key_type, value_type = typing.get_args(hint)
-        if not isinstance(raw, dict) or len(raw) > MAX_LIST_ITEMS:
-            _fail(path, f"expected a map, got {_describe(raw)}")
-        return {_decode_scalar(k, key_type, None, f"{path} key"):
-                _decode_typed(v, value_type, {}, f"{path}[{k!r}]", {}) for k, v in raw.items()}
+        entries = {}
+        for _ in range(reader.map_header(path, MAX_LIST_ITEMS)):
+            key = _decode_scalar(reader.scalar(f"{path} key"), key_type, None, f"{path} key")
+            entries[key] = _read_typed(reader, value_type, {}, f"{path}[{key!r}]", {})
+        return entries
     if dataclasses.is_dataclass(hint):
-        if not isinstance(raw, dict):
-            _fail(path, f"expected a {hint.__name__} map, got {_describe(raw)}")
-        return _decode_record(raw, hint, path)
-    return _decode_scalar(raw, hint, meta.get("bounds"), path)
+        return _read_record(reader, hint, path)
+    return _decode_scalar(reader.scalar(path), hint, meta.get("bounds"), path)
 
 
 def _is_optional(hint: Any) -> bool:
@@ -311,19 +482,47 @@ def _plan(cls: type) -> list[tuple[str, Any, Any, bool]]:
             for f in dataclasses.fields(cls)]
 
 
-def _decode_record(raw: dict, cls: type, path: str) -> Any:
+@functools.cache
+def _fields_by_name(cls: type) -> dict[str, tuple[Any, Any, bool]]:
+    return {name: (hint, meta, required) for name, hint, meta, required in _plan(cls) if name != "header"}
+
+
+def _read_record(reader: _Reader, cls: type, path: str, header: dict[str, Any] | None = None) -> Any:
+    """A record's (or, with ``header``, a message's) map: every key known, every required one there."""
+    fields = _fields_by_name(cls)
+    allowed = len(fields) + (len(HEADER_KEYS) if header is not None else 0)
     dims: dict[str, int] = {}
-    values = {}
-    for name, hint, meta, required in _plan(cls):
-        if name == "header":
+    values: dict[str, Any] = {}
+    for _ in range(reader.record_header(path, allowed, f"a {cls.__name__} map")):
+        name = reader.key(path)
+        if name in values or (header is not None and name in header):
+            _fail(f"{path}.{name}", "appears twice")
+        if header is not None and name in HEADER_KEYS:
+            header[name] = _read_header_value(reader, name)
+            if name == "version" and (type(header[name]) is not int or header[name] != cls.VERSION):
+                _fail("version", f"{cls.__name__} v{cls.VERSION} expected, got {_describe(header[name])}")
             continue
-        where = f"{path}.{name}"
-        if name not in raw:
-            if required:
-                _fail(where, "missing")
-            continue
-        values[name] = _decode_typed(raw[name], hint, meta, where, dims)
+        if name not in fields:
+            _fail(path, f"unknown key {_describe(name)}")
+        hint, meta, _ = fields[name]
+        values[name] = _read_typed(reader, hint, meta, f"{path}.{name}", dims)
+    for name, (_, _, required) in fields.items():
+        if required and name not in values:
+            _fail(f"{path}.{name}", "missing")
     return cls(**values)
+
+
+HEADER_BOUNDS = {"robot": (str, None), "scan": (str, None), "stamp": (float, ScalarSpec(0.0, None)),
+                 "seq": (int, ScalarSpec(0, None))}
+"""Type and bounds of each header key but ``type`` and ``version``."""
+
+
+def _read_header_value(reader: _Reader, name: str) -> Any:
+    raw = reader.scalar(name)
+    if name in ("type", "version"):
+        return raw
+    kind, bounds = HEADER_BOUNDS[name]
+    return _decode_scalar(raw, kind, bounds, name)
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M:
@@ -339,26 +538,37 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = N
         raise MessageError(f"undecodable payload: {type(exc).__name__}: {exc}") from exc
 
 
+def _message_type(payload: bytes | bytearray | memoryview) -> type[Message]:
+    """The registered type a payload names, found without building any value but ``type``."""
+    reader = _Reader(payload, max_bin_len=0, max_items=len(HEADER_KEYS) + max(len(_plan(c)) for c in REGISTRY.values()))
+    for _ in range(reader.record_header("message", reader.max_items, "a message map")):
+        if reader.key("message") == "type":
+            name = reader.scalar("type")
+            cls = REGISTRY.get(name) if isinstance(name, str) else None
+            if cls is None:
+                _fail("type", f"unknown message type {_describe(name)}")
+            return cls
+        reader.skip()
+    _fail("type", "missing")
+
+
 def _decode(payload: bytes | bytearray | memoryview, expected: type[M] | None) -> M:
     if len(payload) > MAX_MESSAGE_BYTES:
         _fail("message", f"{len(payload)} bytes exceed the cap of {MAX_MESSAGE_BYTES}")
-    raw = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    if not isinstance(raw, dict):
-        _fail("message", f"expected a map, got {_describe(raw)}")
-    name = raw.get("type")
-    cls = REGISTRY.get(name) if isinstance(name, str) else None
-    if cls is None:
-        _fail("type", f"unknown message type {_describe(name)}")
+    cls = _message_type(payload)
+    name = cls.__name__
     if expected is not None and cls is not expected:
         _fail("type", f"expected {expected.__name__}, got {name}")
-    if raw.get("version") != cls.VERSION:
-        _fail("version", f"{name} v{cls.VERSION} expected, got {_describe(raw.get('version'))}")
-    header = Header(
-        robot=_decode_scalar(raw.get("robot"), str, None, "robot"),
-        scan=_decode_scalar(raw.get("scan"), str, None, "scan"),
-        stamp=_decode_scalar(raw.get("stamp"), float, ScalarSpec(0.0, None), "stamp"),
-        seq=_decode_scalar(raw.get("seq"), int, ScalarSpec(0, None), "seq"),
-    )
-    msg = _decode_record(raw, cls, name)
-    msg.header = header
+    limits = limits_of(cls)
+    if len(payload) > limits.max_bytes:
+        _fail("message", f"{len(payload)} bytes exceed the {limits.max_bytes} a {name} can need")
+    reader = _Reader(payload, max_bin_len=limits.max_bin_len, max_items=limits.max_items)
+    header: dict[str, Any] = {}
+    msg = _read_record(reader, cls, name, header)
+    if not reader.at_end():
+        _fail("message", "trailing bytes after the message map")
+    for key in HEADER_KEYS:
+        if key not in header:
+            _fail(key, "missing")
+    msg.header = Header(robot=header["robot"], scan=header["scan"], stamp=header["stamp"], seq=header["seq"])
     return msg

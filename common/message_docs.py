@@ -287,10 +287,20 @@ def _header_section() -> list[str]:
 
 def _limits_section() -> list[str]:
     docs = module_docstrings(codec)
-    names = ("MAX_MESSAGE_BYTES", "MAX_ARRAY_DIM", "MAX_ARRAY_ELEMENTS", "MAX_LIST_ITEMS", "MAX_STRING_CHARS")
+    names = ("MAX_MESSAGE_BYTES", "MAX_ARRAY_DIM", "MAX_ARRAY_ELEMENTS", "MAX_LIST_ITEMS", "MAX_STRING_CHARS",
+             "MAX_MESSAGE_ITEMS")
     lines = ["## Decoder limits", "", "A payload beyond any of these is rejected (`common/codec.py`):", "",
              "| limit | value | meaning |", "|---|---|---|"]
     lines += [f"| `{name}` | {getattr(codec, name):,} | {one_line(docs.get(name, ''))} |" for name in names]
+    lines += ["", "Each message type has tighter limits of its own, derived from its schema "
+              "(`codec.limits_of`): the largest payload its fields can need, the most map entries and "
+              "list items they can hold, and the longest bin (its largest array field). A payload "
+              "beyond them is rejected before its values are read.", "",
+              "| message | largest payload (bytes) | most entries and items | longest bin (bytes) |",
+              "|---|---|---|---|"]
+    for name, cls in sorted(codec.REGISTRY.items()):
+        limits = codec.limits_of(cls)
+        lines.append(f"| {_link(cls)} | {limits.max_bytes:,} | {limits.max_items:,} | {limits.max_bin_len:,} |")
     return lines + [""]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import tracemalloc
 
 import msgpack
 import numpy as np
@@ -185,3 +186,129 @@ def test_fuzz_structured_values(value, sample):
             decode(msgpack.packb(mutated, use_bin_type=True))
         except MessageError:
             pass
+
+
+# ---------------------------------------------------------------- amplification: bounded decoding
+
+PLACEHOLDER = "\x00placeholder\x00"
+"""A str put where hostile bytes go; its packed form is then replaced by them."""
+
+
+def _with_junk(sample, place, junk: bytes) -> bytes:
+    """The sample's payload with ``junk`` (raw msgpack bytes) at ``place`` (a function of the raw map)."""
+    raw = _raw(sample.stamped("r", "s", 1))
+    place(raw)
+    return msgpack.packb(raw, use_bin_type=True).replace(msgpack.packb(PLACEHOLDER), junk)
+
+
+def _empty_arrays(count: int) -> bytes:
+    return b"\xdd" + count.to_bytes(4, "big") + b"\x90" * count
+
+
+def _nested(depth: int) -> bytes:
+    return b"\x91" * depth + b"\xc0"
+
+
+def _big_map(count: int) -> bytes:
+    return b"\xdf" + count.to_bytes(4, "big") + b"\xa1a\xc0" * count
+
+
+def _candidates(count: int) -> bytes:
+    return b"\xdd" + count.to_bytes(4, "big") + msgpack.packb({"cad_id": "chair_002", "score": 0.5}) * count
+
+
+def _rejected_cheaply(payload: bytes) -> str:
+    """decode's MessageError for ``payload``, asserting its peak Python memory is < 20x the payload."""
+    tracemalloc.start()
+    try:
+        with pytest.raises(MessageError) as info:
+            decode(payload)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20 * len(payload) + 2**20, f"peak {peak} bytes for a {len(payload)}-byte payload"
+    return str(info.value)
+
+
+NAV_GOAL = SAMPLES[2]
+RECOMPOSITION = SAMPLES[5]
+
+
+def _three_objects_of_100k_candidates(raw):
+    raw["objects"] = [dict(raw["objects"][0], candidates=PLACEHOLDER) for _ in range(3)]
+
+
+@pytest.mark.parametrize("sample, place, junk, needle", [
+    (NAV_GOAL, lambda d: d.update(junk=PLACEHOLDER), _empty_arrays(4_000_000), "NavGoal: unknown key str 'junk'"),
+    (NAV_GOAL, lambda d: d["target"].update(junk=PLACEHOLDER), _empty_arrays(4_000_000),
+     "NavGoal.target: unknown key str 'junk'"),
+    (NAV_GOAL, lambda d: d.update(reason=PLACEHOLDER), _nested(100_000), "NavGoal.reason: expected a scalar"),
+    (NAV_GOAL, lambda d: d.update(target=PLACEHOLDER), _big_map(1_000_000), "NavGoal.target: unknown key str 'a'"),
+    (m.Health(counters={"a": 1}), lambda d: d.update(counters=PLACEHOLDER), _big_map(4_000_000),
+     "Health.counters: expected a map of at most 100000 entries"),
+    (RECOMPOSITION, lambda d: d["objects"][0].update(candidates=PLACEHOLDER), _candidates(500_000),
+     "candidates: expected a list of at most 100000 entries, got 500000"),
+    (RECOMPOSITION, _three_objects_of_100k_candidates, _candidates(100_000),
+     "map entries and list items"),
+    (RECOMPOSITION, lambda d: d.update(objects=PLACEHOLDER), _nested(100_000),
+     "Recomposition.objects[0]: expected a PlacedObject map, got a msgpack array"),
+], ids=["unknown-key-4M-arrays", "nested-unknown-key", "deep-nesting", "1M-map-in-record", "4M-map-field",
+        "500k-candidates", "3x100k-candidates", "deep-list"])
+def test_amplification_rejected_cheaply(sample, place, junk, needle):
+    assert needle in _rejected_cheaply(_with_junk(sample, place, junk))
+
+
+def test_message_map_claiming_4m_entries_names_its_first_unknown_key():
+    body = encode(SAMPLES[4])[1:]
+    payload = b"\xdf" + (4_000_000 + 12).to_bytes(4, "big") + body + b"\xa1z\xc0" * 4_000_000
+    assert "unknown key str 'z'" in _rejected_cheaply(payload)
+
+
+@pytest.mark.parametrize("mutate, needle", [
+    (lambda d: d.update(version=True), "v1 expected, got bool True"),
+    (lambda d: d.update(version=1.0), "v1 expected, got float 1.0"),
+    (lambda d: d.update(seq=True), "expected int"),
+    (lambda d: d.update(extra=1), "unknown key str 'extra'"),
+    (lambda d: d["pose"].update(z=1.0), "ViewDone.pose: unknown key str 'z'"),
+    (lambda d: d["T_world_cam"].update(order="C"), "T_world_cam: expected an array map"),
+])
+def test_loose_header_and_keys_rejected(mutate, needle):
+    raw = _raw(SAMPLES[1])
+    mutate(raw)
+    with pytest.raises(MessageError) as info:
+        decode(msgpack.packb(raw, use_bin_type=True))
+    assert needle in str(info.value)
+
+
+def test_repeated_key_and_trailing_bytes_rejected():
+    payload = encode(SAMPLES[7])
+    repeated = bytes([payload[0] + 1]) + payload[1:] + msgpack.packb("reason") + msgpack.packb("again")
+    with pytest.raises(MessageError, match="reason: appears twice"):
+        decode(repeated)
+    with pytest.raises(MessageError, match="trailing bytes"):
+        decode(payload + b"\xc0")
+
+
+def test_payload_larger_than_its_type_can_need_rejected_before_reading():
+    payload = _with_junk(SAMPLES[7], lambda d: d.update(reason=PLACEHOLDER), b"\xdb" + (2**21).to_bytes(4, "big")
+                         + b"x" * 2**21)
+    assert "a ScanDone can need" in _rejected_cheaply(payload)
+
+
+AMPLIFIERS = {"empty arrays": _empty_arrays, "nesting": _nested, "map": _big_map, "candidates": _candidates}
+PLACES = {
+    "unknown top-level key": lambda d: d.update(junk=PLACEHOLDER),
+    "unknown record key": lambda d: d["layout"].update(junk=PLACEHOLDER),
+    "list field": lambda d: d.update(objects=PLACEHOLDER),
+    "list field of a record": lambda d: d["objects"][0].update(candidates=PLACEHOLDER),
+    "array field": lambda d: d["layout"].update(floor=PLACEHOLDER),
+    "shape": lambda d: d["objects"][0]["translation"].update(shape=PLACEHOLDER),
+    "scalar field": lambda d: d.update(iteration=PLACEHOLDER),
+}
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(sorted(AMPLIFIERS)), st.sampled_from(sorted(PLACES)), st.integers(100_001, 1_500_000))
+def test_fuzz_amplification_shapes(amplifier, place, size):
+    payload = _with_junk(RECOMPOSITION, PLACES[place], AMPLIFIERS[amplifier](size))
+    _rejected_cheaply(payload)
