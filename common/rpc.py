@@ -84,6 +84,7 @@ class WorkerPool:
         self._rng = random.Random()
         self._changed = threading.Condition(self._lock)
         self._cancel = zenoh.CancellationToken()
+        self._cancelled = threading.Event()  # set before the token: a get the token ends sees it set
         self._subscriber = session.liveliness().declare_subscriber(
             keys.workers_alive(service), self._on_liveliness, history=True)
 
@@ -182,10 +183,11 @@ class WorkerPool:
 
     def cancel(self) -> None:
         """End every outstanding and future call of this pool with :class:`RpcCancelled`."""
+        self._cancelled.set()
         self._cancel.cancel()
 
     def _check_cancelled(self, method: str) -> None:
-        if self._cancel.is_cancelled:
+        if self._cancelled.is_set():
             raise RpcCancelled(f"{self.service}.{method}: cancelled, the caller is stopping")
 
     @staticmethod
