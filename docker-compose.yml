@@ -23,6 +23,7 @@ x-environment: &environment
   RECOMPOSE_CONNECT: tcp/router:7447
   RECOMPOSE_ROBOT: robot0
   RECOMPOSE_SCAN_FILE: /cache/scan-id
+  RECOMPOSE__HEARTBEAT_FILE: /tmp/recompose-heartbeat
   OMP_NUM_THREADS: "1"
 
 x-service: &service
@@ -33,6 +34,13 @@ x-service: &service
     prepare: { condition: service_completed_successfully }
   restart: on-failure
   environment: *environment
+  # Healthy while the service's loop keeps touching its heartbeat file (recompose healthcheck).
+  healthcheck:
+    test: ["CMD", "recompose", "healthcheck"]
+    interval: 10s
+    timeout: 5s
+    start_period: 60s
+    retries: 3
   volumes:
     - cache:/cache
     - ${RECOMPOSE_OUT:-./out}:/out

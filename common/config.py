@@ -69,6 +69,9 @@ class DeploymentConfig:
     """Per-service config sections, by service name."""
     health_period_s: float = 2.0
     """Seconds between Health messages."""
+    heartbeat_file: str = ""
+    """A file the service's loop touches about once a second ("" = none): a container
+    healthcheck (``recompose healthcheck``) tells a stuck loop from a live one by its age."""
 
 
 def from_dict(cls: type[C], data: dict[str, Any] | None, where: str = "") -> C:

@@ -29,6 +29,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -210,10 +211,15 @@ class Service:
         Signals are not handled here: :func:`common.service_process.run_service` runs this on a
         thread of its own and keeps the main thread free to take them.
         """
+        heartbeat = Path(self.deployment.heartbeat_file) if self.deployment.heartbeat_file else None
+        beaten = 0.0
         try:
             self.start()
             while not self._stop.is_set():
                 self.step(timeout_s=0.5)
+                if heartbeat is not None and time.monotonic() - beaten >= 1.0:
+                    heartbeat.touch()
+                    beaten = time.monotonic()
         finally:
             self.close()
 

@@ -5,12 +5,14 @@
 #   deploy/docker/check.sh               # builds with `make image` (BASE, VARIANT as there)
 #   SKIP_BUILD=1 deploy/docker/check.sh  # reuse recompose:latest
 #   RECOMPOSE_SEED=3 deploy/docker/check.sh
+#   SECURE=1 deploy/docker/check.sh     # the same over mutual TLS + ACL (deploy/docker/secure.yml)
 #
 # Everything stays on this machine: the stack's own bridge network, the router published on
 # 127.0.0.1. Outputs and the report land in $CHECK_OUT (default: a fresh temporary folder).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 COMPOSE=${COMPOSE:-docker-compose}
+[ -z "${SECURE:-}" ] || COMPOSE="$COMPOSE -f docker-compose.yml -f deploy/docker/secure.yml"
 TIMEOUT_S=${TIMEOUT_S:-1200}
 export RECOMPOSE_OUT=${CHECK_OUT:-$(mktemp -d /tmp/recompose-compose.XXXXXX)}
 export COMPOSE_PROJECT_NAME=recompose-check
@@ -52,11 +54,11 @@ workers=$($COMPOSE ps -q perception retrieval | wc -l)
 [ "$workers" -eq 4 ] || { echo "FAIL: expected 4 expert containers, found $workers" >&2; exit 1; }
 $COMPOSE run --rm --no-deps -T prepare recompose score /out/recomposition.json /out/scene_spec.json --json \
   > "$RECOMPOSE_OUT/report.json"
-python3 - "$RECOMPOSE_OUT/report.json" "$build_s" "$scan_s" <<'PY'
+python3 - "$RECOMPOSE_OUT/report.json" "$build_s" "$scan_s" "${SECURE:-}" <<'PY'
 import json, sys
 report, build_s, scan_s = json.load(open(sys.argv[1])), int(sys.argv[2]), int(sys.argv[3])
 figures = {k: report[k] for k in ("CA", "PA", "PE", "GE", "n_gt", "n_pred")}
-print(f"image build {build_s} s, scan {scan_s} s under compose: {figures}")
+print(f"image build {build_s} s, scan {scan_s} s under compose{' over mTLS + ACL' if sys.argv[4] else ''}: {figures}")
 if not report["n_pred"] or report["CA"] is None or report["CA"] < 0.5:
     sys.exit("FAIL: the recomposition does not resemble the room")
 print("PASS")

@@ -18,6 +18,7 @@ from services.app.cli import (
     dataset,
     demo,
     evaluate,
+    healthcheck,
     prepare,
     scene,
     score,
@@ -34,6 +35,7 @@ catalog.register(app)
 scene.register(app)
 demo.register(app)
 prepare.register(app)
+healthcheck.register(app)
 score.register(app)
 evaluate.register(app)
 dataset.register(app)
