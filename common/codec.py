@@ -20,7 +20,9 @@ and a payload larger than its type can need, a bin longer than its type's larges
 more entries than :data:`MAX_MESSAGE_ITEMS` in one message, as soon as they show. It validates
 the type name, the version (an int, exactly), every field's presence and type (a bool is not an
 int), array dtypes, shapes (named dimensions such as ``H`` must agree within a record),
-per-dimension and total size caps, finiteness of float arrays and scalars, and scalar bounds.
+per-dimension and total size caps, finiteness of float arrays and scalars, scalar bounds, the
+named value checks of :data:`ARRAY_CHECKS` (world bound, unit quaternions, positive sizes, rigid
+poses) and a message's ``SIZE_FIELDS`` (an RGBDFrame's width and height against its arrays).
 Whatever is wrong, the one error that escapes is :class:`MessageError`, with a message that
 names the field and says what was expected and what came. Decoded arrays are read-only views of
 the bytes read for them (no further copy).
@@ -53,6 +55,14 @@ MAX_STRING_CHARS = 65_536
 """Longest string field."""
 MAX_MESSAGE_ITEMS = 1 << 17
 """Most map entries and list items in one message, all nesting levels together."""
+MAX_COUNTER = 2**31 - 1
+"""Largest iteration, sequence number, id or version counter (a signed 32-bit int)."""
+MAX_STAMP_S = 4_102_444_800.0
+"""Latest header stamp, seconds since the Unix epoch (2100-01-01T00:00:00Z); 0 is the earliest."""
+WORLD_BOUND_M = 1e4
+"""Largest absolute world coordinate (poses, paths, points, translations, box centres, layout), metres."""
+QUATERNION_NORM_TOLERANCE = 1e-3
+"""How far from 1 a rotation quaternion's norm may be; a quaternion further off is rejected, not normalised."""
 
 
 class MessageError(ValueError):
@@ -69,6 +79,8 @@ class ArraySpec:
     """Per dimension: a fixed size, a name that must agree within the record, or None (any)."""
     finite: bool = True
     """Reject NaN and infinity (float dtypes only)."""
+    check: str | None = None
+    """Name of a further value check in :data:`ARRAY_CHECKS` (e.g. ``"world"``), or None."""
 
 
 @dataclass(frozen=True)
@@ -81,13 +93,15 @@ class ScalarSpec:
 
 
 def array_field(dtype: str, shape: tuple[int | str | None, ...], *, finite: bool = True,
-                optional: bool = False, default: Any = None) -> Any:
+                optional: bool = False, default: Any = None, check: str | None = None) -> Any:
     """A dataclass field holding a numpy array of the given dtype and shape pattern.
 
     The default is ``default`` when given, None when ``optional``, else zeros (named and free
-    dimensions of size 0).
+    dimensions of size 0). ``check`` names a value check of :data:`ARRAY_CHECKS` run on decode.
     """
-    spec = ArraySpec(np.dtype(dtype).name, tuple(shape), finite)
+    if check is not None and check not in ARRAY_CHECKS:
+        raise ValueError(f"unknown array check {check!r}, expected one of {sorted(ARRAY_CHECKS)}")
+    spec = ArraySpec(np.dtype(dtype).name, tuple(shape), finite, check)
     if optional:
         return field(default=None, metadata={"array": spec})
     if default is not None:
@@ -96,6 +110,61 @@ def array_field(dtype: str, shape: tuple[int | str | None, ...], *, finite: bool
     empty_shape = tuple(0 if not isinstance(d, int) else d for d in shape)
     return field(default_factory=lambda: np.zeros(empty_shape, dtype),
                  metadata={"array": spec})
+
+
+def _within_world(values: np.ndarray) -> str | None:
+    """Every value within ±WORLD_BOUND_M (NaN fails)."""
+    if values.size and not (values.min() >= -WORLD_BOUND_M and values.max() <= WORLD_BOUND_M):
+        return f"values must lie within ±{WORLD_BOUND_M:g} m, got [{values.min()}, {values.max()}]"
+    return None
+
+
+def _positive_size(values: np.ndarray) -> str | None:
+    """Every value in (0, WORLD_BOUND_M]."""
+    if values.size and not (values.min() > 0 and values.max() <= WORLD_BOUND_M):
+        return f"values must lie in (0, {WORLD_BOUND_M:g}], got {values.tolist()}"
+    return None
+
+
+def _unit_quaternion(values: np.ndarray) -> str | None:
+    """A (w, x, y, z) quaternion whose norm is 1 within QUATERNION_NORM_TOLERANCE."""
+    largest = float(np.abs(values).max())
+    norm = float(np.linalg.norm(values)) if largest <= 1.0 + QUATERNION_NORM_TOLERANCE else largest
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
+        return f"a rotation quaternion needs norm 1 ± {QUATERNION_NORM_TOLERANCE:g}, got {norm:.6g}"
+    return None
+
+
+def _rigid_transform(values: np.ndarray) -> str | None:
+    """A (4, 4) pose: last row (0, 0, 0, 1), orthonormal rotation, translation within the world."""
+    if not np.array_equal(values[3], (0.0, 0.0, 0.0, 1.0)):
+        return f"last row must be (0, 0, 0, 1), got {values[3].tolist()}"
+    rotation = values[:3, :3]
+    if not np.abs(rotation).max() <= 1.0 + QUATERNION_NORM_TOLERANCE:
+        return f"rotation entries must lie within ±1, got {rotation.tolist()}"
+    error = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
+    if not error <= QUATERNION_NORM_TOLERANCE or not np.linalg.det(rotation) > 0:
+        return f"rotation must be orthonormal and proper within {QUATERNION_NORM_TOLERANCE:g}, off by {error:.3g}"
+    return _within_world(values[:3, 3])
+
+
+@dataclass(frozen=True)
+class ArrayCheck:
+    """A named check of an array's values on decode."""
+
+    check: typing.Callable[[np.ndarray], str | None]
+    """Returns what is wrong, or None."""
+    words: str
+    """What it checks, for docs/messages.md."""
+
+
+ARRAY_CHECKS = {
+    "world": ArrayCheck(_within_world, f"within ±{WORLD_BOUND_M:g} m"),
+    "positive": ArrayCheck(_positive_size, f"in (0, {WORLD_BOUND_M:g}]"),
+    "unit_quaternion": ArrayCheck(_unit_quaternion, f"unit norm ± {QUATERNION_NORM_TOLERANCE:g}"),
+    "rigid_transform": ArrayCheck(_rigid_transform, f"rigid, translation within ±{WORLD_BOUND_M:g} m"),
+}
+"""Value checks an array field may name (``array_field(..., check=name)``)."""
 
 
 def bounded(default: Any, low: float | None = None, high: float | None = None) -> Any:
@@ -126,6 +195,8 @@ class Message:
     """Base of all top-level messages: a dataclass with a header, a type name and a version."""
 
     VERSION: ClassVar[int] = 1
+    SIZE_FIELDS: ClassVar[dict[str, str]] = {}
+    """Named array dimension -> the int field that must equal it (e.g. ``{"W": "width"}``)."""
     header: Header
 
     def stamped(self, robot: str, scan: str, seq: int) -> Message:
@@ -382,6 +453,9 @@ def _check_array(raw: dict, spec: ArraySpec, dims: dict[str, int], path: str) ->
     array = np.frombuffer(data, dtype=expected).reshape(shape)
     if spec.finite and expected.kind in "fc" and count and not np.isfinite(array).all():
         _fail(path, "contains NaN or infinity")
+    problem = ARRAY_CHECKS[spec.check].check(array) if spec.check else None
+    if problem:
+        _fail(path, problem)
     if expected.byteorder == "<" and sys.byteorder == "big":  # pragma: no cover - big-endian hosts
         array = array.astype(expected.newbyteorder("="))
     return array
@@ -509,11 +583,14 @@ def _read_record(reader: _Reader, cls: type, path: str, header: dict[str, Any] |
     for name, (_, _, required) in fields.items():
         if required and name not in values:
             _fail(f"{path}.{name}", "missing")
+    for dim, name in getattr(cls, "SIZE_FIELDS", {}).items():
+        if dim in dims and name in values and dims[dim] != values[name]:
+            _fail(f"{path}.{name}", f"is {values[name]} but the arrays' {dim} is {dims[dim]}")
     return cls(**values)
 
 
-HEADER_BOUNDS = {"robot": (str, None), "scan": (str, None), "stamp": (float, ScalarSpec(0.0, None)),
-                 "seq": (int, ScalarSpec(0, None))}
+HEADER_BOUNDS = {"robot": (str, None), "scan": (str, None), "stamp": (float, ScalarSpec(0.0, MAX_STAMP_S)),
+                 "seq": (int, ScalarSpec(0, MAX_COUNTER))}
 """Type and bounds of each header key but ``type`` and ``version``."""
 
 

@@ -190,7 +190,10 @@ def constraints(hint: Any, meta: Any) -> str:
     """What the decoder checks beyond the type, in words."""
     spec = meta.get("array")
     if spec is not None:
-        return "finite" if spec.finite and np.dtype(spec.dtype).kind in "fc" else ""
+        parts = ["finite"] if spec.finite and np.dtype(spec.dtype).kind in "fc" else []
+        if spec.check:
+            parts.append(codec.ARRAY_CHECKS[spec.check].words)
+        return ", ".join(parts)
     bounds: ScalarSpec | None = meta.get("bounds")
     parts = []
     if hint is float:
@@ -275,9 +278,11 @@ def _record_section(cls: type) -> list[str]:
 def _header_section() -> list[str]:
     docs = field_docstrings(codec.Header)
     rows = {"type": ("str", "The message's class name, e.g. `\"RGBDFrame\"`; selects the schema."),
-            "version": ("int", "The schema version of that type; a reader rejects any other."),
+            "version": ("int", "The schema version of that type, an int (not a bool or a float); a reader "
+                               "rejects any other."),
             "robot": ("str", docs["robot"]), "scan": ("str", docs["scan"]),
-            "stamp": ("float", docs["stamp"] + " (≥ 0; an int is accepted)"), "seq": ("int", docs["seq"] + " (≥ 0)")}
+            "stamp": ("float", docs["stamp"] + f" (finite, in [0, {_number(codec.MAX_STAMP_S)}]; an int is accepted)"),
+            "seq": ("int", docs["seq"] + f" (in [0, {_number(codec.MAX_COUNTER)}])")}
     lines = ["## Header", "",
              "Every message is one msgpack map holding these keys next to its own fields "
              "(see [wire-format.md](wire-format.md)):", "", "| key | type | meaning |", "|---|---|---|"]
@@ -288,17 +293,19 @@ def _header_section() -> list[str]:
 def _limits_section() -> list[str]:
     docs = module_docstrings(codec)
     names = ("MAX_MESSAGE_BYTES", "MAX_ARRAY_DIM", "MAX_ARRAY_ELEMENTS", "MAX_LIST_ITEMS", "MAX_STRING_CHARS",
-             "MAX_MESSAGE_ITEMS")
+             "MAX_MESSAGE_ITEMS", "MAX_COUNTER", "MAX_STAMP_S", "WORLD_BOUND_M", "QUATERNION_NORM_TOLERANCE")
     lines = ["## Decoder limits", "", "A payload beyond any of these is rejected (`common/codec.py`):", "",
              "| limit | value | meaning |", "|---|---|---|"]
-    lines += [f"| `{name}` | {getattr(codec, name):,} | {one_line(docs.get(name, ''))} |" for name in names]
+    values = {name: getattr(codec, name) for name in names}
+    lines += [f"| `{name}` | {f'{int(value):,}' if float(value).is_integer() else f'{value:g}'} | "
+              f"{one_line(docs.get(name, ''))} |" for name, value in values.items()]
     lines += ["", "Each message type has tighter limits of its own, derived from its schema "
               "(`codec.limits_of`): the largest payload its fields can need, the most map entries and "
               "list items they can hold, and the longest bin (its largest array field). A payload "
               "beyond them is rejected before its values are read.", "",
               "| message | largest payload (bytes) | most entries and items | longest bin (bytes) |",
               "|---|---|---|---|"]
-    for name, cls in sorted(codec.REGISTRY.items()):
+    for cls in sorted(codec.REGISTRY.values(), key=lambda message_type: message_type.__name__):
         limits = codec.limits_of(cls)
         lines.append(f"| {_link(cls)} | {limits.max_bytes:,} | {limits.max_items:,} | {limits.max_bin_len:,} |")
     return lines + [""]

@@ -10,10 +10,11 @@ The request/reply pairs of the expert RPCs live in :mod:`common.rpc_messages`.
 from __future__ import annotations
 
 from dataclasses import field
+from typing import ClassVar
 
 import numpy as np
 
-from common.codec import Message, array_field, bounded, message, one_of, record
+from common.codec import MAX_COUNTER, WORLD_BOUND_M, Message, array_field, bounded, message, one_of, record
 from common.obb import OBB
 
 # ---------------------------------------------------------------- shared records
@@ -23,9 +24,9 @@ from common.obb import OBB
 class RobotPose:
     """The base's planar pose in the world frame."""
 
-    x: float = 0.0
+    x: float = bounded(0.0, -WORLD_BOUND_M, WORLD_BOUND_M)
     """Metres."""
-    y: float = 0.0
+    y: float = bounded(0.0, -WORLD_BOUND_M, WORLD_BOUND_M)
     """Metres."""
     yaw: float = 0.0
     """Heading about +z, radians (0 = facing +x)."""
@@ -45,9 +46,9 @@ class Odometry:
 class Wall:
     """A wall: a vertical plane through a floor edge."""
 
-    p0: np.ndarray = array_field("float64", (2,))
+    p0: np.ndarray = array_field("float64", (2,), check="world")
     """First end on the floor, world x, y (m)."""
-    p1: np.ndarray = array_field("float64", (2,))
+    p1: np.ndarray = array_field("float64", (2,), check="world")
     """Second end on the floor, world x, y (m)."""
     height: float = bounded(2.5, 0.0, 100.0)
     """Metres above the floor."""
@@ -57,9 +58,9 @@ class Wall:
 class Layout:
     """The room layout: floor polygon and walls (paper §4.1)."""
 
-    floor: np.ndarray = array_field("float64", (None, 2))
+    floor: np.ndarray = array_field("float64", (None, 2), check="world")
     """Floor polygon vertices (N, 2), counter-clockwise, world x, y (m)."""
-    floor_z: float = 0.0
+    floor_z: float = bounded(0.0, -WORLD_BOUND_M, WORLD_BOUND_M)
     """Floor height, world z (m)."""
     walls: list[Wall] = field(default_factory=list)
     """Walls, one per supported floor edge."""
@@ -85,7 +86,7 @@ class OccupancyGrid:
     """0 unknown, 1 free, 2 obstacle (obstacles dilated by the configured radius)."""
     obstacles: np.ndarray = array_field("uint8", ("H", "W"))
     """1 where an obstacle point was seen, undilated (the planner inflates by its own radius)."""
-    origin: np.ndarray = array_field("float64", (2,))
+    origin: np.ndarray = array_field("float64", (2,), check="world")
     """World x, y (m) of the corner of cell (0, 0)."""
     resolution: float = bounded(0.05, 1e-3, 10.0)
     """Cell side, metres."""
@@ -102,13 +103,15 @@ UNKNOWN, FREE, OBSTACLE = 0, 1, 2
 class RGBDFrame(Message):
     """One aligned colour + depth frame with its camera pose and optional instance mask."""
 
+    SIZE_FIELDS: ClassVar[dict[str, str]] = {"H": "height", "W": "width"}
+
     K: np.ndarray = array_field("float64", (3, 3), default=np.eye(3))
     """Pinhole intrinsics of the colour-aligned depth (pixels)."""
     width: int = bounded(640, 1, 8192)
     """Image width, pixels."""
     height: int = bounded(480, 1, 8192)
     """Image height, pixels."""
-    T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4))
+    T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
     """Camera pose, OpenCV axes (x right, y down, z forward)."""
     color: np.ndarray = array_field("uint8", ("H", "W", 3))
     """RGB, row-major."""
@@ -126,15 +129,15 @@ class RGBDFrame(Message):
 class ViewDone(Message):
     """Capture finished view ``iteration``: its frames are out and the base is still."""
 
-    iteration: int = bounded(0, 0)
+    iteration: int = bounded(0, 0, MAX_COUNTER)
     """The view's number, that of the NavGoal it answers (0 = the first view, in place)."""
     pose: RobotPose = field(default_factory=RobotPose)
     """Pose of the base at the view."""
-    T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4))
+    T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
     """Camera pose at the view."""
-    first_seq: int = bounded(0, 0)
+    first_seq: int = bounded(0, 0, MAX_COUNTER)
     """Sequence number of the first RGBDFrame of this view."""
-    last_seq: int = bounded(0, 0)
+    last_seq: int = bounded(0, 0, MAX_COUNTER)
     """Sequence number of the last RGBDFrame of this view."""
     odometry: Odometry = field(default_factory=Odometry)
     """Cumulative odometry of the scan at the view."""
@@ -144,13 +147,13 @@ class ViewDone(Message):
 class NavGoal(Message):
     """Where the planner wants the next view taken."""
 
-    iteration: int = bounded(0, 0)
+    iteration: int = bounded(0, 0, MAX_COUNTER)
     """The view this goal asks for (k + 1 after scene state k; 0 = capture in place)."""
     target: RobotPose = field(default_factory=RobotPose)
     """Pose of the base to take the view from."""
     camera_pitch: float = bounded(0.0, -1.6, 1.6)
     """Camera tilt, radians; positive looks down."""
-    path: np.ndarray = array_field("float64", (None, 2))
+    path: np.ndarray = array_field("float64", (None, 2), check="world")
     """Waypoints (N, 2) world x, y (m) from the current pose to the target."""
     reason: str = ""
     """Why this view (e.g. "initial", "frontier", "object", "relation")."""
@@ -160,7 +163,7 @@ class NavGoal(Message):
 class NavStatus(Message):
     """Progress of the base toward a goal."""
 
-    iteration: int = bounded(0, 0)
+    iteration: int = bounded(0, 0, MAX_COUNTER)
     """The goal this reports on."""
     state: str = one_of("moving", "reached", "failed")
     """Under way, arrived, or stopped short (before a collision)."""
@@ -179,15 +182,15 @@ class NavStatus(Message):
 class ObjectState:
     """One tracked object instance: its fused partial cloud and category votes."""
 
-    id: int = bounded(0, 0)
+    id: int = bounded(0, 0, MAX_COUNTER)
     """Fusion's instance id, stable across views."""
     category_scores: dict[str, float] = field(default_factory=dict)
     """Accumulated category votes, normalised to sum 1."""
-    points: np.ndarray = array_field("float32", (None, 3))
+    points: np.ndarray = array_field("float32", (None, 3), check="world")
     """Fused partial cloud (N, 3), world frame (m)."""
-    version: int = bounded(0, 0)
+    version: int = bounded(0, 0, MAX_COUNTER)
     """Changes whenever the cloud changes materially (downstream caches by it)."""
-    n_frames: int = bounded(0, 0)
+    n_frames: int = bounded(0, 0, MAX_COUNTER)
     """Frames the object was observed in."""
 
 
@@ -195,7 +198,7 @@ class ObjectState:
 class SceneState(Message):
     """Fusion's memory after view ``iteration``: grid, layout, and every object's partial scan."""
 
-    iteration: int = bounded(0, 0)
+    iteration: int = bounded(0, 0, MAX_COUNTER)
     """The last view fused."""
     grid: OccupancyGrid = field(default_factory=OccupancyGrid)
     """The 2D occupancy grid of everything seen so far."""
@@ -226,17 +229,17 @@ class Candidate:
 class PlacedObject:
     """One object of the recomposition: a catalog model placed with a 9-DoF pose."""
 
-    id: int = bounded(0, 0)
+    id: int = bounded(0, 0, MAX_COUNTER)
     """Fusion's instance id of the object."""
     category: str = ""
     """Category of the retrieved model."""
     cad_id: str = ""
     """Catalog model id."""
-    translation: np.ndarray = array_field("float64", (3,))
+    translation: np.ndarray = array_field("float64", (3,), check="world")
     """World position of the model's canonical origin (m)."""
-    rotation: np.ndarray = array_field("float64", (4,), default=(1.0, 0.0, 0.0, 0.0))
+    rotation: np.ndarray = array_field("float64", (4,), default=(1.0, 0.0, 0.0, 0.0), check="unit_quaternion")
     """Quaternion (w, x, y, z)."""
-    scale: np.ndarray = array_field("float64", (3,), default=(1.0, 1.0, 1.0))
+    scale: np.ndarray = array_field("float64", (3,), default=(1.0, 1.0, 1.0), check="positive")
     """Multiplies the canonical extents."""
     obb: OBB = field(default_factory=OBB)
     """The refined box the model was fitted to."""
@@ -262,7 +265,7 @@ class Relations:
 class Recomposition(Message):
     """The CAD scene after view ``iteration``."""
 
-    iteration: int = bounded(0, 0)
+    iteration: int = bounded(0, 0, MAX_COUNTER)
     """The scene state it was made from."""
     layout: Layout = field(default_factory=Layout)
     """The room layout (fusion's estimate)."""
@@ -290,21 +293,21 @@ class ViewCandidate:
 class Interest(Message):
     """What the planner found interesting at ``iteration`` and which view it chose (paper §5)."""
 
-    iteration: int = bounded(0, 0)
+    iteration: int = bounded(0, 0, MAX_COUNTER)
     """The scene state it was computed from."""
-    frontier_points: np.ndarray = array_field("float32", (None, 3))
+    frontier_points: np.ndarray = array_field("float32", (None, 3), check="world")
     """Frontier points (N, 3) on the floor, world frame (m)."""
-    object_points: np.ndarray = array_field("float32", (None, 3))
+    object_points: np.ndarray = array_field("float32", (None, 3), check="world")
     """Object points (N, 3), world frame (m)."""
-    relation_points: np.ndarray = array_field("float32", (None, 3))
+    relation_points: np.ndarray = array_field("float32", (None, 3), check="world")
     """Relation points (N, 3), world frame (m)."""
-    heat_voxels: np.ndarray = array_field("float32", ("V", 3))
+    heat_voxels: np.ndarray = array_field("float32", ("V", 3), check="world")
     """Centres (V, 3) of the voxels with non-zero heat."""
     heat: np.ndarray = array_field("float32", ("V",))
     """Their heat values."""
     candidates: list[ViewCandidate] = field(default_factory=list)
     """The candidate views considered."""
-    chosen: int = bounded(-1, -1)
+    chosen: int = bounded(-1, -1, MAX_COUNTER)
     """Index into ``candidates``, -1 when none was chosen."""
 
 
@@ -312,7 +315,7 @@ class Interest(Message):
 class ScanDone(Message):
     """The scan is over."""
 
-    iterations: int = bounded(0, 0)
+    iterations: int = bounded(0, 0, MAX_COUNTER)
     """Views taken (goal 0 included)."""
     reason: str = ""
     """E.g. "no candidate view", "view budget spent"."""

@@ -24,11 +24,11 @@ CORNER_SIGNS = np.array([
 class OBB:
     """An oriented bounding box in the world frame."""
 
-    center: np.ndarray = array_field("float64", (3,))
+    center: np.ndarray = array_field("float64", (3,), check="world")
     """Box centre, world frame, metres."""
-    rotation: np.ndarray = array_field("float64", (4,), default=(1.0, 0.0, 0.0, 0.0))
+    rotation: np.ndarray = array_field("float64", (4,), default=(1.0, 0.0, 0.0, 0.0), check="unit_quaternion")
     """Orientation quaternion (w, x, y, z) of the box frame in the world."""
-    extents: np.ndarray = array_field("float64", (3,))
+    extents: np.ndarray = array_field("float64", (3,), check="positive")
     """Full side lengths (width x, depth y, height z), metres."""
     front_known: bool = False
     """True when the facing (the -y side) is estimated, not only the box."""

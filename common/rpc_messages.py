@@ -13,7 +13,7 @@ from dataclasses import field
 
 import numpy as np
 
-from common.codec import Message, array_field, bounded, message, record
+from common.codec import MAX_COUNTER, WORLD_BOUND_M, Message, array_field, bounded, message, record
 from common.messages import Candidate, Layout, PlacedObject
 from common.obb import OBB
 
@@ -24,9 +24,9 @@ from common.obb import OBB
 class ObjectScan:
     """One object's partial scan, as sent to pose and retrieval."""
 
-    id: int = bounded(0, 0)
+    id: int = bounded(0, 0, MAX_COUNTER)
     """Fusion's instance id of the object."""
-    points: np.ndarray = array_field("float32", (None, 3))
+    points: np.ndarray = array_field("float32", (None, 3), check="world")
     """Partial cloud (N, 3), world frame (m)."""
     category_scores: dict[str, float] = field(default_factory=dict)
     """Category votes (the category prior)."""
@@ -38,7 +38,7 @@ class PoseRequest(Message):
 
     objects: list[ObjectScan] = field(default_factory=list)
     """The objects to pose."""
-    floor_z: float = 0.0
+    floor_z: float = bounded(0.0, -WORLD_BOUND_M, WORLD_BOUND_M)
     """Floor height (m), so floor-standing boxes can extend to it."""
     preset: str = ""
     """Implementation to use ("" = the worker's default)."""
@@ -48,7 +48,7 @@ class PoseRequest(Message):
 class PoseResult:
     """The pose of one object scan."""
 
-    id: int = bounded(0, 0)
+    id: int = bounded(0, 0, MAX_COUNTER)
     """The scan's id."""
     obb: OBB = field(default_factory=OBB)
     """Amodal box of the whole object."""
@@ -73,7 +73,7 @@ class PoseReply(Message):
 class GraphObject:
     """An object node of the scene graph (paper §4.3)."""
 
-    id: int = bounded(0, 0)
+    id: int = bounded(0, 0, MAX_COUNTER)
     """Fusion's instance id of the object."""
     category: str = ""
     """Its most voted category."""

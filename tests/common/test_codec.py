@@ -312,3 +312,75 @@ PLACES = {
 def test_fuzz_amplification_shapes(amplifier, place, size):
     payload = _with_junk(RECOMPOSITION, PLACES[place], AMPLIFIERS[amplifier](size))
     _rejected_cheaply(payload)
+
+
+# ---------------------------------------------------------------- semantic bounds: the audit's loose values
+
+
+def _array(values, dtype="<f8") -> dict:
+    array = np.asarray(values, dtype=dtype)
+    return {"dtype": array.dtype.str, "shape": list(array.shape), "data": array.tobytes()}
+
+
+def _rejected(sample, mutate) -> str:
+    raw = _raw(sample.stamped("r", "s", 1))
+    mutate(raw)
+    with pytest.raises(MessageError) as info:
+        decode(msgpack.packb(raw, use_bin_type=True))
+    return str(info.value)
+
+
+FAR_POSE = np.eye(4)
+FAR_POSE[0, 3] = 2e4
+
+
+def _tilted(quaternion):
+    return lambda d: d["objects"][0]["obb"].update(rotation=_array(quaternion))
+
+
+@pytest.mark.parametrize("sample, mutate, needle", [
+    (NAV_GOAL, lambda d: d.update(version=True), "v1 expected, got bool True"),
+    (NAV_GOAL, lambda d: d.update(iteration=2**64 - 1), "NavGoal.iteration: 18446744073709551615 outside [0, 2147483647]"),
+    (NAV_GOAL, lambda d: d.update(iteration=2**31), "outside [0, 2147483647]"),
+    (NAV_GOAL, lambda d: d.update(seq=2**31), "seq: 2147483648 outside"),
+    (NAV_GOAL, lambda d: d.update(stamp=1e300), "stamp: 1e+300 outside [0.0, 4102444800.0]"),
+    (NAV_GOAL, lambda d: d.update(stamp=-1.0), "stamp: -1.0 outside"),
+    (NAV_GOAL, lambda d: d["target"].update(x=1e308), "NavGoal.target.x: 1e+308 outside [-10000.0, 10000.0]"),
+    (NAV_GOAL, lambda d: d["target"].update(y=-1e308), "NavGoal.target.y: -1e+308 outside"),
+    (NAV_GOAL, lambda d: d.update(path=_array([[0.0, 0.0], [1e308, 0.0]])), "NavGoal.path: values must lie within ±10000 m"),
+    (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.diag([0.5, 1, 1, 1]).tobytes()), "orthonormal"),
+    (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.diag([2.0, 1, 1, 1]).tobytes()), "within ±1"),
+    (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.eye(4)[::-1].copy().tobytes()), "last row"),
+    (SAMPLES[1], lambda d: d.update(T_world_cam=_array(FAR_POSE)), "T_world_cam: values must lie within ±10000 m"),
+    (RECOMPOSITION, lambda d: d["objects"][0].update(translation=_array([1e5, 0, 0])), "translation: values must lie"),
+    (RECOMPOSITION, lambda d: d["objects"][0]["obb"].update(center=_array([0, 0, -1e9])), "obb.center: values must lie"),
+    (RECOMPOSITION, _tilted([2.0, 0, 0, 0]), "obb.rotation: a rotation quaternion needs norm 1 ± 0.001, got 2"),
+    (RECOMPOSITION, _tilted([0.0, 0, 0, 0]), "got 0"),
+    (RECOMPOSITION, _tilted([1e300, 1e300, 0, 0]), "needs norm 1"),
+    (RECOMPOSITION, lambda d: d["objects"][0].update(rotation=_array([0.9, 0, 0, 0])), "objects[0].rotation: a rotation"),
+    (RECOMPOSITION, lambda d: d["objects"][0]["obb"].update(extents=_array([0.5, 0.0, 0.8])), "obb.extents: values must lie in (0, 10000]"),
+    (RECOMPOSITION, lambda d: d["objects"][0]["obb"].update(extents=_array([0.5, -1.0, 0.8])), "obb.extents"),
+    (RECOMPOSITION, lambda d: d["objects"][0].update(scale=_array([1.0, 1e6, 1.0])), "scale: values must lie in (0, 10000]"),
+    (RECOMPOSITION, lambda d: d["layout"].update(floor=_array([[0, 0], [1e300, 0], [0, 1]])), "layout.floor: values must lie"),
+    (RECOMPOSITION, lambda d: d["layout"]["walls"][0].update(p1=_array([0, 2e4])), "walls[0].p1"),
+    (RECOMPOSITION, lambda d: d["layout"].update(floor_z=-1e5), "layout.floor_z: -100000.0 outside"),
+    (SAMPLES[4], lambda d: d["grid"].update(origin=_array([1e308, 0])), "grid.origin"),
+    (SAMPLES[4], lambda d: d["objects"][0].update(points=_array([[0, 0, 3e38]], "<f4")), "objects[0].points"),
+    (SAMPLES[4], lambda d: d["objects"][0].update(id=2**40), "objects[0].id"),
+    (SAMPLES[0], lambda d: d.update(width=9), "RGBDFrame.width: is 9 but the arrays' W is 8"),
+    (SAMPLES[0], lambda d: d.update(height=5), "RGBDFrame.height: is 5 but the arrays' H is 6"),
+    (SAMPLES[6], lambda d: d.update(heat_voxels=_array(np.full((3, 3), 1e20), "<f4")), "heat_voxels"),
+    (SAMPLES[9], lambda d: d["objects"][0].update(points=_array([[0, 0, -2e4]], "<f4")), "PoseRequest.objects[0].points"),
+], ids=lambda value: value if isinstance(value, str) else None)
+def test_loose_values_rejected(sample, mutate, needle):
+    assert needle in _rejected(sample, mutate)
+
+
+def test_values_at_the_bounds_accepted():
+    goal = m.NavGoal(iteration=2**31 - 1, target=m.RobotPose(1e4, -1e4, 0.0), path=np.array([[1e4, -1e4]]))
+    goal.stamped("r", "s", 2**31 - 1).header.stamp = 4_102_444_800.0
+    back = decode(encode(goal))
+    assert back.iteration == 2**31 - 1 and back.header.stamp == 4_102_444_800.0 and back.path[0, 0] == 1e4
+    quaternion = np.array([1.0005, 0, 0, 0])
+    placed = dataclasses.replace(PLACED, rotation=quaternion)
+    assert decode(encode(m.Recomposition(objects=[placed]))).objects[0].rotation[0] == 1.0005

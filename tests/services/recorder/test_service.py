@@ -51,7 +51,8 @@ def test_recorder_records_and_exports(tiny_catalog, tmp_path):
         stale = publisher(keys.NAV_GOAL, scan="old-scan")
         time.sleep(1.0)  # let the subscription propagate
         goals.put(NavGoal(iteration=0, path=np.zeros((0, 2))))
-        frames.put(RGBDFrame(color=np.zeros((48, 64, 3), np.uint8), depth=np.full((48, 64), 1500, np.uint16)))
+        frames.put(RGBDFrame(width=64, height=48, color=np.zeros((48, 64, 3), np.uint8),
+                              depth=np.full((48, 64), 1500, np.uint16)))
         views.put(ViewDone(iteration=0, pose=RobotPose(0.5, 0.5, 0.0)))
         grid = room_grid(4.0, 3.0, known=lambda xy: xy[:, 0] < 2.0)
         states.put(scene_state(0, grid, room_layout(4.0, 3.0), [], RobotPose(0.5, 0.5, 0.0)))
