@@ -518,29 +518,41 @@ def _decode_scalar(raw: Any, kind: type, bounds: ScalarSpec | None, path: str) -
     return value
 
 
-def _read_typed(reader: _Reader, hint: Any, meta: Any, path: str, dims: dict[str, int]) -> Any:
-    origin = typing.get_origin(hint)
+@functools.cache
+def _classify(hint: Any) -> tuple[str, Any]:
+    """What a type hint reads as: ("optional", inner), ("list", item), ("dict", (key, value)),
+    ("record", cls) or ("scalar", hint)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
+        return "optional", next(a for a in args if a is not type(None))
+    if origin is list:
+        return "list", args[0]
+    if origin is dict:
+        return "dict", args
+    return ("record" if dataclasses.is_dataclass(hint) else "scalar"), hint
+
+
+def _read_typed(reader: _Reader, hint: Any, meta: Any, path: str, dims: dict[str, int]) -> Any:
+    form, inner = _classify(hint)
+    if form == "optional":
         if reader.kind(path) == "nil":
             return reader.scalar(path)
-        option = next(a for a in typing.get_args(hint) if a is not type(None))
-        return _read_typed(reader, option, meta, path, dims)
+        form, inner = _classify(inner)
     if "array" in meta:
         return _read_array(reader, meta["array"], dims, path)
-    if origin is list:
-        (item,) = typing.get_args(hint)
+    if form == "scalar":
+        return _decode_scalar(reader.scalar(path), inner, meta.get("bounds"), path)
+    if form == "record":
+        return _read_record(reader, inner, path)
+    if form == "list":
         count = reader.array_header(path, MAX_LIST_ITEMS)
-        return [_read_typed(reader, item, {}, f"{path}[{i}]", {}) for i in range(count)]
-    if origin is dict:
-        key_type, value_type = typing.get_args(hint)
-        entries = {}
-        for _ in range(reader.map_header(path, MAX_LIST_ITEMS)):
-            key = _decode_scalar(reader.scalar(f"{path} key"), key_type, None, f"{path} key")
-            entries[key] = _read_typed(reader, value_type, {}, f"{path}[{key!r}]", {})
-        return entries
-    if dataclasses.is_dataclass(hint):
-        return _read_record(reader, hint, path)
-    return _decode_scalar(reader.scalar(path), hint, meta.get("bounds"), path)
+        return [_read_typed(reader, inner, {}, f"{path}[{i}]", {}) for i in range(count)]
+    key_type, value_type = inner
+    entries = {}
+    for _ in range(reader.map_header(path, MAX_LIST_ITEMS)):
+        key = _decode_scalar(reader.scalar(f"{path} key"), key_type, None, f"{path} key")
+        entries[key] = _read_typed(reader, value_type, {}, f"{path}[{key!r}]", {})
+    return entries
 
 
 def _is_optional(hint: Any) -> bool:
@@ -615,18 +627,40 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = N
         raise MessageError(f"undecodable payload: {type(exc).__name__}: {exc}") from exc
 
 
+_MAP_HEADER_BYTES = {**{byte: 1 for byte in range(0x80, 0x90)}, 0xde: 3, 0xdf: 5}
+"""Size of a msgpack map header by its first byte."""
+
+
+def _leading_type_name(payload: memoryview) -> str | None:
+    """The ``type`` value when it is the map's first key with a fixstr value, as the encoder writes it."""
+    start = _MAP_HEADER_BYTES.get(payload[0]) if len(payload) else None
+    if start is None or payload[start:start + 5] != b"\xa4type" or len(payload) < start + 6:
+        return None
+    first = payload[start + 5]
+    if not 0xa0 <= first <= 0xbf:
+        return None
+    try:
+        return bytes(payload[start + 6:start + 6 + (first - 0xa0)]).decode()
+    except UnicodeDecodeError:
+        return None
+
+
 def _message_type(payload: bytes | bytearray | memoryview) -> type[Message]:
     """The registered type a payload names, found without building any value but ``type``."""
-    reader = _Reader(payload, max_bin_len=0, max_items=len(HEADER_KEYS) + max(len(_plan(c)) for c in REGISTRY.values()))
-    for _ in range(reader.record_header("message", reader.max_items, "a message map")):
-        if reader.key("message") == "type":
-            name = reader.scalar("type")
-            cls = REGISTRY.get(name) if isinstance(name, str) else None
-            if cls is None:
-                _fail("type", f"unknown message type {_describe(name)}")
-            return cls
-        reader.skip()
-    _fail("type", "missing")
+    name = _leading_type_name(memoryview(payload).cast("B"))
+    if name is None:
+        reader = _Reader(payload, max_bin_len=0, max_items=len(HEADER_KEYS) + max(len(_plan(c)) for c in REGISTRY.values()))
+        for _ in range(reader.record_header("message", reader.max_items, "a message map")):
+            if reader.key("message") == "type":
+                name = reader.scalar("type")
+                break
+            reader.skip()
+        else:
+            _fail("type", "missing")
+    cls = REGISTRY.get(name) if isinstance(name, str) else None
+    if cls is None:
+        _fail("type", f"unknown message type {_describe(name)}")
+    return cls
 
 
 def _decode(payload: bytes | bytearray | memoryview, expected: type[M] | None) -> M:

@@ -384,3 +384,10 @@ def test_values_at_the_bounds_accepted():
     quaternion = np.array([1.0005, 0, 0, 0])
     placed = dataclasses.replace(PLACED, rotation=quaternion)
     assert decode(encode(m.Recomposition(objects=[placed]))).objects[0].rotation[0] == 1.0005
+
+
+@pytest.mark.parametrize("sample", SAMPLES[:3], ids=lambda s: type(s).__name__)
+def test_key_order_does_not_matter(sample):
+    raw = _raw(sample.stamped("r", "s", 1))
+    reordered = dict(reversed(list(raw.items())))
+    assert_same(decode(msgpack.packb(reordered, use_bin_type=True)), sample)
