@@ -551,6 +551,8 @@ def _read_typed(reader: _Reader, hint: Any, meta: Any, path: str, dims: dict[str
     entries = {}
     for _ in range(reader.map_header(path, MAX_LIST_ITEMS)):
         key = _decode_scalar(reader.scalar(f"{path} key"), key_type, None, f"{path} key")
+        if key in entries:
+            _fail(f"{path}[{key!r}]", "appears twice")
         entries[key] = _read_typed(reader, value_type, {}, f"{path}[{key!r}]", {})
     return entries
 

@@ -287,6 +287,10 @@ def test_repeated_key_and_trailing_bytes_rejected():
         decode(repeated)
     with pytest.raises(MessageError, match="trailing bytes"):
         decode(payload + b"\xc0")
+    health = encode(m.Health(counters={"a": 1}))
+    twice = health.replace(b"\x81\xa1a\x01", b"\x82\xa1a\x01\xa1a\x02")
+    with pytest.raises(MessageError, match=r"Health.counters\['a'\]: appears twice"):
+        decode(twice)
 
 
 def test_payload_larger_than_its_type_can_need_rejected_before_reading():
