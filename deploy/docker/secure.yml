@@ -6,6 +6,12 @@
 # from common/acl.py (only capture publishes frames and statuses, only the planner goals, only
 # the experts serve RPCs, the recorder only reads). Every service then joins with its own role's
 # certificate; nothing is served in plain TCP. `deploy/docker/check.sh` runs it with SECURE=1.
+#
+# Known gap: in `SECURE=1 deploy/docker/check.sh` the whole scan runs over TLS (every goal, frame,
+# view, state and expert call gets through, the planner ends the scan), but the recorder receives
+# none of the planner's recompositions and not its scan-done, so no outputs are written and the
+# check fails; capture's frames do reach it. The same roles and ACL pass the loopback tests in
+# tests/common/test_acl.py, including a recorder subscribed before the planner joins.
 
 x-secure-service: &secure-service
   depends_on:
