@@ -58,18 +58,24 @@ def _collect(bus, want_view: int, timeout_s: float = 60.0):
     return frames, statuses, views
 
 
+def _watch_capture(stack):
+    """A session on the stack's router with a bus subscribed to capture's frames, statuses and views."""
+    session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+    bus = Bus(session, "r1", "s1")
+    bus.subscribe(keys.topic("r1", keys.RGBD), "frame", capacity=8)
+    bus.subscribe(keys.topic("r1", keys.NAV_STATUS), "status")
+    bus.subscribe(keys.topic("r1", keys.VIEW), "view")
+    time.sleep(0.5)
+    return session, bus
+
+
 def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, tmp_path):
     spec, path = small_room
     services = {"capture": {"frames_per_view": 2, "checkpoint_dir": str(tmp_path),
                             "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast"}}}
     deployment = DeploymentConfig(robot="r1", scan="s1", services=services)
     with Stack(deployment, [ServiceSpec("capture")], restart=False) as stack:
-        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
-        bus = Bus(session, "r1", "s1")
-        bus.subscribe(keys.topic("r1", keys.RGBD), "frame", capacity=8)
-        bus.subscribe(keys.topic("r1", keys.NAV_STATUS), "status")
-        bus.subscribe(keys.topic("r1", keys.VIEW), "view")
-        time.sleep(0.5)
+        session, bus = _watch_capture(stack)
         goals = Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1")
         goals.put(NavGoal(iteration=0, reason="initial"))
         frames, statuses, views = _collect(bus, 0)
@@ -116,12 +122,7 @@ def test_an_unreadable_checkpoint_is_set_aside_and_capture_starts_clean(small_ro
                             "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast"}}}
     with Stack(DeploymentConfig(robot="r1", scan="s1", services=services), [ServiceSpec("capture")],
                restart=False, log_dir=tmp_path / "logs") as stack:
-        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
-        bus = Bus(session, "r1", "s1")
-        bus.subscribe(keys.topic("r1", keys.RGBD), "frame", capacity=8)
-        bus.subscribe(keys.topic("r1", keys.NAV_STATUS), "status")
-        bus.subscribe(keys.topic("r1", keys.VIEW), "view")
-        time.sleep(0.5)
+        session, bus = _watch_capture(stack)
         Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1").put(NavGoal(iteration=0))
         _, _, views = _collect(bus, 0)  # goal 0 is not "already executed": iteration 7 was not restored
         assert (views[0].pose.x, views[0].pose.y) == pytest.approx((spec.robot_start.x, spec.robot_start.y))
