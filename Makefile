@@ -24,7 +24,9 @@ $(STAMP): pyproject.toml requirements/dev.txt deploy/system-packages.sh
 # for the image (all.txt: [all]) and the two machine roles (robot.txt, workstation.txt), the same
 # versions. Versions already locked stay unless UPGRADE=1; requirements/pins.in holds those kept
 # back on purpose (torch's CPU build, the mesh libraries the catalog was built with).
-LOCK_SOURCES := --find-links /opt/wheels --extra-index-url file:///opt/pypi-more/simple \
+# Where the lock finds wheels besides PyPI (here: the local CPU torch wheel and local indexes);
+# elsewhere, e.g. LOCK_SOURCES="--find-links https://download.pytorch.org/whl/cpu/torch/".
+LOCK_SOURCES ?= --find-links /opt/wheels --extra-index-url file:///opt/pypi-more/simple \
                 --extra-index-url file:///opt/pypi/simple
 LOCK := $(VENV)/bin/uv pip compile --quiet --generate-hashes --python $(PY) --index-strategy unsafe-best-match \
         --no-emit-find-links --no-emit-index-url $(if $(UPGRADE),--upgrade) $(LOCK_SOURCES)
