@@ -56,10 +56,10 @@ TOPIC_TRAFFIC = (
             "After view k; congestion control BLOCK, priority DATA_LOW. Also a queryable: a `get` on this key is answered "
             "with the latest SceneState (or an RpcError `unavailable` before the first view)."),
     Traffic(keys.RECOMPOSITION, messages.Recomposition, ("planner",), ("monitor",),
-            "After scene state k; congestion control BLOCK, priority DATA_LOW."),
+            "After scene state k. Control (as `sensor/view`), although large: it must precede the "
+            "`scan/done` that follows it."),
     Traffic(keys.INTEREST, messages.Interest, ("planner",), (),
-            "After scene state k, for viewers and the recording; congestion control BLOCK, "
-            "priority DATA_LOW."),
+            "After scene state k, for viewers and the recording. Control (as `sensor/view`)."),
     Traffic(keys.SCAN_DONE, messages.ScanDone, ("planner",), ("monitor",),
             "Once; the recorder then writes the scan's outputs. Control (as `sensor/view`)."),
 )

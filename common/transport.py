@@ -12,9 +12,10 @@ Rules this module enforces so services do not have to remember them:
   (a full inbox blocks the pump, which back-pressures Zenoh instead of dropping);
 - large samples (frames, clouds) are published with congestion control BLOCK, because DROP
   silently loses large fragmented messages, at a low priority;
-- control messages (the scan loop's goals, statuses, views and its end: losing one stalls the
-  scan) are published reliably, with BLOCK, express and the highest interactive priority, so
-  they overtake frames instead of being dropped behind them;
+- control messages (the scan loop's goals, statuses, views, recompositions and its end: losing
+  one stalls the scan) are published reliably, with BLOCK, express and the highest interactive
+  priority, so they overtake frames instead of being dropped behind them (large or not: Zenoh
+  keeps order only within a priority);
 - publishers stamp every message's header (robot, scan, stamp, seq).
 """
 
@@ -162,8 +163,8 @@ class Publisher:
 
     def __init__(self, session: zenoh.Session, key: str, robot: str, scan: str, *, large: bool = False,
                  control: bool = False):
-        if large and control:
-            raise ValueError(f"{key}: a publisher is large or control, not both")
+        """``control`` (reliable, BLOCK, express, INTERACTIVE_HIGH) wins over ``large`` (BLOCK,
+        DATA_LOW); neither: DROP at the default priority."""
         self.key = key
         self._robot, self._scan = robot, scan
         self._seq = 0

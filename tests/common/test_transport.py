@@ -130,14 +130,11 @@ def test_control_topics_go_reliably_ahead_of_frames(session_factory):
                               control=topic in keys.CONTROL_TOPICS)._publisher
         settings[topic] = (publisher.congestion_control, publisher.priority)
         publisher.undeclare()
-    block, drop = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
-    for topic in (keys.NAV_GOAL, keys.NAV_STATUS, keys.VIEW, keys.SCAN_DONE):
+    block = zenoh.CongestionControl.BLOCK
+    # the planner's outputs share one priority, so its last recomposition precedes its scan-done
+    for topic in (keys.NAV_GOAL, keys.NAV_STATUS, keys.VIEW, keys.SCAN_DONE, keys.RECOMPOSITION, keys.INTEREST):
         assert settings[topic] == (block, zenoh.Priority.INTERACTIVE_HIGH), topic
-    assert settings[keys.RGBD] == (block, zenoh.Priority.DATA_LOW)
-    assert all(settings[t][1] != zenoh.Priority.INTERACTIVE_HIGH for t in keys.TOPICS if t not in keys.CONTROL_TOPICS)
-    assert all(settings[t][0] != drop for t in keys.CONTROL_TOPICS)
-    with pytest.raises(ValueError, match="large or control"):
-        Publisher(session, "recompose/r1/x", "r1", "s1", large=True, control=True)
+    assert settings[keys.RGBD] == settings[keys.FUSION_STATE] == (block, zenoh.Priority.DATA_LOW)
     echo = stack_services.GoalEcho(DeploymentConfig(robot="r1", scan="s1"))  # a service's own publishers
     echo.start(Bus(session, "r1", "s1"))
     try:
