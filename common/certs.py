@@ -27,6 +27,7 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from common.atomic import write_atomic
 from common.keys import check_name
 
 CA_DAYS = 365
@@ -103,9 +104,7 @@ def issued(directory: str | Path) -> list[Issued]:
 
 
 def _save_index(directory: Path, index: dict) -> None:
-    path = _index_path(directory)
-    path.with_suffix(".tmp").write_text(json.dumps(index, indent=2) + "\n")
-    path.with_suffix(".tmp").replace(path)
+    write_atomic(_index_path(directory), (json.dumps(index, indent=2) + "\n").encode())
 
 
 def init_ca(directory: str | Path, *, days: int = CA_DAYS, name: str = "recompose CA") -> Path:

@@ -9,7 +9,6 @@ lacks it, writes the room of ``--seed`` as a SceneSpec, and writes a fresh scan 
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Annotated
@@ -26,6 +25,7 @@ def prepare(seed: Annotated[int, typer.Option(help="Room seed (a generated test-
             scan_prefix: Annotated[str, typer.Option(help="The scan id's prefix (a timestamp follows).")] = "scan",
             ) -> None:
     """Build the catalog if missing, write the room and a fresh scan id for a containerised scan."""
+    from common.atomic import write_atomic
     from common.scene_spec import SceneSpec
     from sim.catalog import open_catalog
     from sim.rooms import generate_room
@@ -35,10 +35,7 @@ def prepare(seed: Annotated[int, typer.Option(help="Room seed (a generated test-
     scene_out.parent.mkdir(parents=True, exist_ok=True)
     spec.save(scene_out)
     scan = f"{scan_prefix}-{int(time.time() * 1000)}"
-    scan_file.parent.mkdir(parents=True, exist_ok=True)
-    temporary = scan_file.with_name(scan_file.name + ".tmp")
-    temporary.write_text(scan + "\n")
-    os.replace(temporary, scan_file)
+    write_atomic(scan_file, (scan + "\n").encode())
     typer.echo(f"catalog {catalog.hash} ({len(catalog.models)} models); room {spec.name}: "
                f"{len(spec.objects)} objects -> {scene_out}; scan {scan}")
 
