@@ -76,6 +76,8 @@ class InstanceLabel:
     """Predicted category name."""
     score: float = bounded(1.0, 0.0, 1.0)
     """Segmenter confidence."""
+    category_scores: dict[str, float] = field(default_factory=dict)
+    """The segmenter's distribution over categories (empty: all of it on ``category``)."""
 
 
 @record

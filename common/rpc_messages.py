@@ -14,7 +14,7 @@ from dataclasses import field
 import numpy as np
 
 from common.codec import MAX_COUNTER, WORLD_BOUND_M, Message, array_field, bounded, message, record
-from common.messages import Candidate, Layout, PlacedObject
+from common.messages import Candidate, InstanceLabel, Layout, PlacedObject
 from common.obb import OBB
 
 # ---------------------------------------------------------------- perception: pose
@@ -111,6 +111,55 @@ class RelateReply(Message):
     """Which preset answered."""
 
 
+# ---------------------------------------------------------------- segmentation
+
+
+@record
+class SegmentFrame:
+    """One RGB-D frame to segment, at whatever resolution the caller sends (masks come back at it)."""
+
+    K: np.ndarray = array_field("float64", (3, 3), default=np.eye(3))
+    """Pinhole intrinsics at this resolution (pixels)."""
+    T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
+    """Camera pose, OpenCV axes (the classical segmenter needs gravity for the floor and walls)."""
+    color: np.ndarray = array_field("uint8", ("H", "W", 3))
+    """RGB, row-major."""
+    depth: np.ndarray = array_field("uint16", ("H", "W"))
+    """Depth along the optical axis in units of ``depth_scale``; 0 = invalid."""
+    depth_scale: float = bounded(0.001, 1e-6, 1.0)
+    """Metres per depth unit."""
+
+
+@message
+class SegmentRequest(Message):
+    """Instance masks of each frame (paper §3: the segmenter in front of fusion)."""
+
+    frames: list[SegmentFrame] = field(default_factory=list)
+    """The frames, segmented independently."""
+    preset: str = ""
+    """Implementation to use ("" = the worker's default)."""
+
+
+@record
+class FrameMasks:
+    """The instances found in one frame."""
+
+    instance_mask: np.ndarray = array_field("int32", ("H", "W"))
+    """Per-pixel instance label, 0 = none, at the request frame's resolution."""
+    instances: list[InstanceLabel] = field(default_factory=list)
+    """Category distribution and score of each label in ``instance_mask``."""
+
+
+@message
+class SegmentReply(Message):
+    """Answer to a SegmentRequest."""
+
+    results: list[FrameMasks] = field(default_factory=list)
+    """One result per frame, in request order."""
+    implementation: str = ""
+    """Which preset answered (e.g. "learned", "classical")."""
+
+
 # ---------------------------------------------------------------- retrieval
 
 
@@ -185,7 +234,7 @@ class RpcError(Message):
 
 
 __all__ = [
-    "Candidate", "GraphObject", "ObjectScan", "PoseReply", "PoseRequest", "PoseResult", "Probe",
+    "Candidate", "FrameMasks", "GraphObject", "ObjectScan", "PoseReply", "PoseRequest", "PoseResult", "Probe",
     "ProbeReply", "RelateReply", "RelateRequest", "RetrievalQuery", "RetrieveReply",
-    "RetrieveRequest", "RpcError",
+    "RetrieveRequest", "RpcError", "SegmentFrame", "SegmentReply", "SegmentRequest",
 ]

@@ -1,4 +1,4 @@
-"""``recompose dataset build pose|scene``: the dataset kinds by name and the build with a progress bar.
+"""``recompose dataset build pose|scene|segmentation``: the dataset kinds by name and the build with a progress bar.
 
 Each kind pairs its config dataclass with its shard maker; the manifest records the config (as a
 dict), the split, the seed, the shard size and the catalog hash, so a resumed build provably
@@ -20,6 +20,7 @@ from common.catalog import CATEGORIES, SYMMETRIES
 from common.progress import progress_columns
 from sim.datasets.pose import PoseDatasetConfig, make_pose_shard
 from sim.datasets.scene import SceneDatasetConfig, make_scene_shard
+from sim.datasets.segmentation import SegmentationDatasetConfig, make_segmentation_shard
 from sim.datasets.shards import build_sharded
 
 
@@ -38,6 +39,7 @@ class DatasetKind:
 KINDS: dict[str, DatasetKind] = {
     "pose": DatasetKind(PoseDatasetConfig, make_pose_shard, 256),
     "scene": DatasetKind(SceneDatasetConfig, make_scene_shard, 64),
+    "segmentation": DatasetKind(SegmentationDatasetConfig, make_segmentation_shard, 256),
 }
 """Dataset kind -> definition."""
 

@@ -8,7 +8,7 @@ A dataset is a directory::
 
 ``manifest.json``::
 
-    {"format": "recompose-dataset", "version": 1, "kind": "pose" | "scene",
+    {"format": "recompose-dataset", "version": 1, "kind": "pose" | "scene" | "segmentation",
      "parameters": {"seed", "split", "shard_size", "catalog_hash", "config": {...}},
      "n": N, "n_shards": ceil(N / shard_size), "complete": bool,
      "categories": [...], "symmetries": [...],          # the code tables of index arrays
@@ -41,7 +41,7 @@ import numpy as np
 MANIFEST = "manifest.json"
 FORMAT = "recompose-dataset"
 FORMAT_VERSION = 1
-KIND_CODES = {"pose": 1, "scene": 2}
+KIND_CODES = {"pose": 1, "scene": 2, "segmentation": 3}
 """Stream code of each dataset kind, part of every shard's seed."""
 
 ShardMaker = Callable[[int, int, np.random.Generator, Callable[[int], None]], dict[str, np.ndarray]]

@@ -1,6 +1,6 @@
-"""``recompose dataset build pose|scene`` and ``recompose dataset info``: training data from the simulator.
+"""``recompose dataset build pose|scene|segmentation`` and ``recompose dataset info``: training data from the simulator.
 
-``recompose dataset build pose|scene --out DIR --n N`` (seeded, resumable, sharded);
+``recompose dataset build pose|scene|segmentation --out DIR --n N`` (seeded, resumable, sharded);
 ``--split test`` builds held-out data from test-split rooms; ``--catalog`` picks a catalog
 directory (used as built when it holds one, else the default catalog is built there). The shard
 formats are documented in :mod:`sim.datasets.pose` and :mod:`sim.datasets.scene`.
@@ -18,12 +18,12 @@ dataset_app = typer.Typer(no_args_is_help=True, help="Training data from the sim
 
 
 @dataset_app.command("build")
-def build(kind: Annotated[str, typer.Argument(help="pose or scene")],
+def build(kind: Annotated[str, typer.Argument(help="pose, scene or segmentation")],
           out: Annotated[Path, typer.Option(help="Dataset directory (resumed if it holds this dataset).")],
-          n: Annotated[int, typer.Option(help="Number of samples (pose: object scans, scene: room graphs).")],
+          n: Annotated[int, typer.Option(help="Number of samples (pose: object scans, scene: room graphs, segmentation: frames).")],
           seed: Annotated[int, typer.Option(help="Dataset seed; the same seed gives the same shards.")] = 0,
           split: Annotated[str, typer.Option(help="Catalog variants and rooms: train or test.")] = "train",
-          shard_size: Annotated[int | None, typer.Option(help="Samples per shard (default: pose 256, scene 64).")] = None,
+          shard_size: Annotated[int | None, typer.Option(help="Samples per shard (default: pose 256, scene 64, segmentation 256).")] = None,
           catalog: Annotated[Path | None, typer.Option(help="Catalog cache directory.")] = None,
           progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True) -> None:
     """Build (or resume) a KIND dataset of N samples into OUT."""

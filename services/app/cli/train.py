@@ -1,6 +1,6 @@
-"""``recompose train pose|rgcn|retrieval``: training the networks on simulated data.
+"""``recompose train pose|rgcn|retrieval|segmentation``: training the networks on simulated data.
 
-The three commands speak one vocabulary: ``--data`` (training data) and ``--held-out`` (held-out
+The commands speak one vocabulary: ``--data`` (training data) and ``--held-out`` (held-out
 data for the figures); ``--run-dir`` (the run directory, default
 ``$RECOMPOSE_CACHE/train/<network>/<--name>``, the name ``default``); ``--steps``, ``--seed``,
 ``--threads``, ``--nice``; ``--resume/--fresh`` (a run resumes from its directory's checkpoint when
@@ -319,3 +319,60 @@ def _retrieval_figures(figures: dict[str, float]) -> str:
 
 def register(app: typer.Typer) -> None:
     app.add_typer(train_app, name="train")
+
+
+@train_app.command("segmentation")
+def segmentation(
+    data: Annotated[Path | None, typer.Option(
+        help="Segmentation dataset of train-split frames (default: $RECOMPOSE_DATA/segmentation_train).",
+        show_default=False)] = None,
+    held_out: Annotated[Path | None, typer.Option(
+        help="Segmentation dataset of test-split frames for the held-out figures "
+        "(default: $RECOMPOSE_DATA/segmentation_test).", show_default=False)] = None,
+    run_dir: RunDirOption = None,
+    name: NameOption = "default",
+    steps: StepsOption = 6000,
+    budget_min: BudgetOption = 240.0,
+    seed: SeedOption = 0,
+    threads: ThreadsOption = 2,
+    niceness: NiceOption = 10,
+    resume: ResumeOption = True,
+    progress: ProgressOption = True,
+    install: InstallOption = False,
+    install_dir: InstallDirOption = None,
+) -> None:
+    """Train the instance segmentation network (Panoptic-DeepLab heads on a light RGB-D CNN) from scratch.
+
+    The run directory gets config.json, train.log, checkpoint.pt, the weights segmentation.pt and MODEL_CARD.md;
+    --install copies both over the package's.
+    """
+    from dataclasses import asdict, replace
+
+    from common.training_runs import install as install_files
+    from services.segmentation.learned import WEIGHTS_DIR
+    from services.segmentation.training.model_card import CARD_FILE, write_model_card
+    from services.segmentation.training.train import SegmentationTrainConfig, train_segmentation
+
+    os.nice(niceness)
+    config = SegmentationTrainConfig(steps=steps, budget_s=budget_min * 60, seed=seed, threads=threads)
+    config = replace(config, data_dir=data or config.data_dir, held_out_dir=held_out or config.held_out_dir,
+                     run_dir=run_dir or train_dir("segmentation") / name)
+    _require_dataset(config.data_dir, "segmentation", "--data", 12288)
+    _require_dataset(config.held_out_dir, "segmentation", "--held-out", 512, split="test")
+    with _training_run("segmentation", config.run_dir, resume, (config.weights.name, CARD_FILE),
+                       {"config": asdict(config)}, _segmentation_figures, progress) as run:
+        run.status(f"data {config.data_dir}; held out: {config.held_out_dir}")
+        record = train_segmentation(config, resume, run)
+        metrics = record["held_out_metrics"]
+        run.result(f"weights {config.weights}: {record['steps']} steps, {record['train_time_s'] / 60:.1f} min; "
+                   f"held-out AP50 {metrics['ap50']:.3f} (class-agnostic {metrics['ap50_agnostic']:.3f}), "
+                   f"mIoU {metrics['miou']:.3f}")
+        if install:
+            target = install_dir or WEIGHTS_DIR
+            _installed(run, [*install_files([config.weights], target), write_model_card(target)])
+
+
+def _segmentation_figures(figures: dict[str, float]) -> str:
+    held = (f"  held-out AP50 {figures['held_out_ap50']:.3f} mIoU {figures['held_out_miou']:.3f}"
+            if "held_out_ap50" in figures else "")
+    return f"loss {figures['loss']:.3f}{held}"

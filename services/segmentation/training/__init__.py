@@ -1,0 +1,1 @@
+"""Training the segmentation network on rendered frames (``recompose train segmentation``)."""
