@@ -40,16 +40,6 @@ CATEGORIES: tuple[str, ...] = (
 )
 """Every category the catalog can hold, in a fixed order."""
 
-_CONFUSABLE_GROUPS: tuple[tuple[str, ...], ...] = (
-    ("chair", "sofa"), ("table", "desk"), ("cabinet", "nightstand", "bookshelf"), ("display", "lamp"),
-)
-
-CONFUSABLE: dict[str, tuple[str, ...]] = {
-    category: tuple(other for group in _CONFUSABLE_GROUPS if category in group for other in group if other != category)
-    for category in CATEGORIES
-}
-"""Categories a segmenter may mistake each category for (symmetric; empty where none)."""
-
 SYMMETRIES: tuple[str, ...] = ("none", "c2", "c4", "inf")
 """Rotational symmetries about z: none, 2-fold, 4-fold, continuous."""
 

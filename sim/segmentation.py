@@ -9,10 +9,11 @@ error model below, whose defaults are fixed by issue 3 and change only with a st
   alone: :meth:`sim.render.RaycastRenderer.unoccluded_pixel_counts`);
 - each detection's mask is eroded by 2 px (``cv2.erode``, 5x5 square), as segmenters lose
   boundary pixels; one left empty is dropped;
-- 10 % of detections of a category with confusable partners (``common.catalog.CONFUSABLE``)
+- 10 % of detections of a category with confusable partners (:data:`CONFUSABLE`)
   take one of those partners' names instead;
 - every detection gets a confidence score, lower on average for confused ones;
-- labels are fresh random positive integers every frame, so no ground-truth identity leaks out.
+- labels are fresh random positive integers every frame, listed in random order, so no
+  ground-truth identity or order leaks out.
 
 The output is what :class:`common.messages.RGBDFrame` carries: an (H, W) int32 label image,
 0 = nothing, and one :class:`common.messages.InstanceLabel` per label present.
@@ -26,7 +27,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from common.catalog import CATEGORIES
 from common.messages import InstanceLabel
+
+_CONFUSABLE_GROUPS: tuple[tuple[str, ...], ...] = (
+    ("chair", "sofa"), ("table", "desk"), ("cabinet", "nightstand", "bookshelf"), ("display", "lamp"),
+)
+
+CONFUSABLE: dict[str, tuple[str, ...]] = {
+    category: tuple(other for group in _CONFUSABLE_GROUPS if category in group for other in group if other != category)
+    for category in CATEGORIES
+}
+"""Categories the simulated segmenter may mistake each category for (symmetric; empty where none).
+The error model's own table: nothing outside the simulator may know it (issue 14)."""
 
 MAX_LABEL = 2**31 - 1
 """Labels are drawn from 1..MAX_LABEL - 1 (int32, positive)."""
@@ -139,4 +152,5 @@ def simulate_segmentation(instance_ids: np.ndarray, categories: Sequence[str],
             score = float(rng.uniform(*(config.confused_score_range if confused else config.score_range)))
         records.append(InstanceLabel(label=label, category=category, score=score))
         detected_instances[label] = int(instance_id)
+    records = [records[i] for i in rng.permutation(len(records))]
     return Segmentation(instance_mask=label_of[eroded], labels=records, detected_instances=detected_instances)

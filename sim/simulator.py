@@ -17,14 +17,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from common.catalog import CONFUSABLE
 from common.messages import InstanceLabel, Odometry, RobotPose
 from common.scene_spec import SceneSpec, SpecObject
 from sim.camera import CameraConfig
 from sim.noise import DepthNoiseConfig, apply_depth_noise, depth_to_uint16
 from sim.render import LightConfig, PybulletRenderer, RaycastRenderer, RenderedView
 from sim.robot import MoveResult, RobotConfig, RobotFreeSpace, follow_path, robot_camera_pose
-from sim.segmentation import SegmentationErrorConfig, simulate_segmentation, visible_pixel_counts
+from sim.segmentation import CONFUSABLE, SegmentationErrorConfig, simulate_segmentation, visible_pixel_counts
 from sim.world import World, WorldConfig
 
 if TYPE_CHECKING:

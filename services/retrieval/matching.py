@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.catalog import CONFUSABLE
 from services.retrieval.alignment import extents_in_model_axes, quarter_turns
 from services.retrieval.model_bank import ModelBank
 from services.retrieval.occupancy import OccupancyConfig, matching_error
@@ -38,7 +37,9 @@ class MatchingConfig:
     category_weight: float = 0.05
     """Weight of the category term (−log prior) against Eq. 12."""
     category_floor: float = 0.02
-    """Smallest prior probability a category is given, so no category is ruled out."""
+    """Smallest prior probability a category is given in the category term."""
+    candidate_min_prior: float = 0.05
+    """Models are searched only in categories the prior gives at least this much."""
 
 
 @dataclass
@@ -64,12 +65,13 @@ def category_prior(category_scores: dict[str, float]) -> dict[str, float]:
     return {c: s / total for c, s in positive.items()} if total > 0 else {}
 
 
-def prior_candidates(bank: ModelBank, prior: dict[str, float]) -> np.ndarray:
-    """Bank indices of the models of the voted categories and their confusable neighbours.
+def prior_candidates(bank: ModelBank, prior: dict[str, float], config: MatchingConfig) -> np.ndarray:
+    """Bank indices of the models of every category the prior gives at least ``candidate_min_prior``.
 
-    Every model when there are no votes or none of the voted categories is in the catalog.
+    Every model when there are no votes or none of those categories is in the catalog. Which
+    categories a segmenter confuses is for its distribution to say: the retriever knows no table.
     """
-    allowed = set(prior) | {other for category in prior for other in CONFUSABLE.get(category, ())}
+    allowed = {category for category, probability in prior.items() if probability >= config.candidate_min_prior}
     chosen = [i for i, category in enumerate(bank.categories) if category in allowed]
     return np.array(chosen, dtype=np.int64) if chosen else np.arange(len(bank.ids))
 

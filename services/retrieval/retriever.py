@@ -8,7 +8,7 @@ score and runner-ups. Retrievers differ in where the
 candidates come from and which occupancy they are matched against.
 
 The classical retriever (occupancy-only matching) needs no training: candidates are
-every catalog model of the voted categories and their confusable neighbours, matched against the
+every catalog model of the categories the votes make likely, matched against the
 raw occupancy of the partial scan. It is the bar the learned retriever must beat.
 """
 
@@ -162,7 +162,7 @@ class ClassicalConfig:
 
 
 class ClassicalRetriever:
-    """Occupancy-only matching against every model of the voted and confusable categories."""
+    """Occupancy-only matching against every model of the categories the votes make likely."""
 
     name = "classical"
 
@@ -174,8 +174,8 @@ class ClassicalRetriever:
         """Ranked hypotheses of one query whose in-box points are ``points``."""
         prior = category_prior(query.category_scores)
         grids = scan_grids(unit_scan_points(points, query.obb), self.config.matching.occupancy.resolution)
-        return rank_hypotheses(self.bank, prior_candidates(self.bank, prior), grids, query.obb.extents,
-                               query.obb.front_known, category_penalty(self.bank, prior, self.config.matching),
+        candidates = prior_candidates(self.bank, prior, self.config.matching)
+        return rank_hypotheses(self.bank, candidates, grids, query.obb.extents, query.obb.front_known, category_penalty(self.bank, prior, self.config.matching),
                                self.config.matching)
 
     def retrieve(self, queries: list[ScanQuery]) -> list[Retrieval]:

@@ -23,14 +23,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from common.catalog import CONFUSABLE
 from common.geometry import camera_pose
 from common.scene_spec import SceneSpec
 from sim.camera import CameraConfig, pixel_rays
 from sim.noise import DepthNoiseConfig, apply_depth_noise
 from sim.render import RaycastRenderer
 from sim.robot import RobotConfig, RobotFreeSpace
-from sim.segmentation import SegmentationErrorConfig, simulate_segmentation, visible_pixel_counts
+from sim.segmentation import CONFUSABLE, SegmentationErrorConfig, simulate_segmentation, visible_pixel_counts
 from sim.world import World
 
 

@@ -16,7 +16,6 @@ import trimesh
 
 from common.catalog import (
     CATEGORIES,
-    CONFUSABLE,
     INDEX_FILE,
     INDEX_VERSION,
     MESH_GRID_M,
@@ -60,19 +59,6 @@ def test_symmetry_yaws():
         symmetry_yaws("c3")
     with pytest.raises(ValueError, match="n_continuous"):
         symmetry_yaws("inf", n_continuous=0)
-
-
-def test_confusable_is_symmetric_and_matches_the_error_model():
-    assert set(CONFUSABLE) == set(CATEGORIES)
-    for category, others in CONFUSABLE.items():
-        assert category not in others
-        for other in others:
-            assert category in CONFUSABLE[other]
-    assert CONFUSABLE["chair"] == ("sofa",)
-    assert CONFUSABLE["table"] == ("desk",)
-    assert set(CONFUSABLE["nightstand"]) == {"cabinet", "bookshelf"}
-    assert CONFUSABLE["lamp"] == ("display",)
-    assert CONFUSABLE["toilet"] == ()
 
 
 def test_default_catalog_dir(monkeypatch, tmp_path):

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.catalog import CATEGORIES
 from sim.segmentation import (
+    CONFUSABLE,
     MAX_LABEL,
     SegmentationErrorConfig,
     draw_labels,
@@ -115,3 +117,28 @@ def test_draw_labels_are_distinct_and_positive():
 def test_config_rejects_bad_rates():
     with pytest.raises(ValueError, match="fractions and rates"):
         SegmentationErrorConfig(confusion_rate=1.5)
+
+
+def test_confusable_is_symmetric_and_matches_the_error_model():
+    assert set(CONFUSABLE) == set(CATEGORIES)
+    for category, others in CONFUSABLE.items():
+        assert category not in others
+        for other in others:
+            assert category in CONFUSABLE[other]
+    assert CONFUSABLE["chair"] == ("sofa",)
+    assert CONFUSABLE["table"] == ("desk",)
+    assert set(CONFUSABLE["nightstand"]) == {"cabinet", "bookshelf"}
+    assert CONFUSABLE["lamp"] == ("display",)
+    assert CONFUSABLE["toilet"] == ()
+
+
+def test_the_label_list_does_not_follow_ground_truth_order():
+    """Labels come in random order, so a consumer cannot read instance ids off the list's order."""
+    ids = _squares(*[(10 + 30 * i, 35 + 30 * i, 10, 40) for i in range(6)])
+    categories = ["", "chair", "table", "bed", "lamp", "plant", "toilet"]
+    orders = set()
+    for seed in range(20):
+        result = simulate_segmentation(ids, categories, {i: 10_000 for i in range(1, 7)}, NO_CONFUSION,
+                                       SegmentationErrorConfig(enabled=False), np.random.default_rng(seed))
+        orders.add(tuple(result.detected_instances[label.label] for label in result.labels))
+    assert len(orders) > 10

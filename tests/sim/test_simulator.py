@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from common.catalog import CONFUSABLE
 from common.messages import RGBDFrame, RobotPose
 from sim.camera import CameraConfig, back_project
 from sim.noise import DepthNoiseConfig
 from sim.robot import robot_camera_pose
 from sim.rooms import generate_room
-from sim.segmentation import SegmentationErrorConfig
+from sim.segmentation import CONFUSABLE, SegmentationErrorConfig
 from sim.simulator import SimConfig, Simulator
 
 SMALL = CameraConfig().resized(160, 120)

@@ -36,12 +36,15 @@ def test_category_prior_normalises_positive_votes():
     assert category_prior({}) == {} and category_prior({"chair": -1.0}) == {}
 
 
-def test_prior_candidates_add_confusable_categories_and_fall_back_to_all():
+def test_prior_candidates_are_the_likely_categories_and_fall_back_to_all():
     bank = _toy_bank()
-    assert prior_candidates(bank, {"chair": 1.0}).tolist() == [0, 1]  # sofa is confusable with chair
-    assert prior_candidates(bank, {"lamp": 1.0}).tolist() == [2]
-    assert prior_candidates(bank, {}).tolist() == [0, 1, 2]
-    assert prior_candidates(bank, {"window": 1.0}).tolist() == [0, 1, 2]
+    config = MatchingConfig(candidate_min_prior=0.05)
+    assert prior_candidates(bank, {"chair": 1.0}, config).tolist() == [0]  # no confusion table: sofa only if voted
+    assert prior_candidates(bank, {"chair": 0.9, "sofa": 0.1}, config).tolist() == [0, 1]
+    assert prior_candidates(bank, {"chair": 0.97, "sofa": 0.03}, config).tolist() == [0]
+    assert prior_candidates(bank, {"lamp": 1.0}, config).tolist() == [2]
+    assert prior_candidates(bank, {}, config).tolist() == [0, 1, 2]
+    assert prior_candidates(bank, {"window": 1.0}, config).tolist() == [0, 1, 2]
 
 
 def test_category_penalty_is_minus_log_prior_floored():
