@@ -16,16 +16,18 @@ SERVICES: dict[str, str] = {
     "fusion": "services.fusion.service:FusionService",
     "perception": "services.perception.service:PerceptionService",
     "retrieval": "services.retrieval.service:RetrievalService",
+    "segmentation": "services.segmentation.service:SegmentationService",
     "planner": "services.planner.service:PlannerService",
     "recorder": "services.recorder.service:RecorderService",
 }
 """Service name -> ``module:Class``."""
 
 SERVICE_EXTRAS: dict[str, str] = {"capture": "robot", "fusion": "robot", "perception": "workstation",
-                                  "retrieval": "workstation", "planner": "workstation", "recorder": "workstation"}
+                                  "retrieval": "workstation", "segmentation": "workstation",
+                                  "planner": "workstation", "recorder": "workstation"}
 """The extra each service's machine installs (capture's simulated body also needs ``sim``)."""
 
-EXPERTS = ("perception", "retrieval")
+EXPERTS = ("perception", "retrieval", "segmentation")
 """Services that run as shared, scalable RPC worker pools."""
 
 
