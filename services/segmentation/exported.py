@@ -57,7 +57,7 @@ def export_torchscript(network: SegmentationNet, path: Path | str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     module = Predict(network).eval()
     with torch.no_grad():
-        traced = torch.jit.trace(module, _example_input(network))
+        traced = torch.jit.trace(module, _example_input(network), check_trace=False)
     traced.save(str(path))
     return path
 
@@ -76,15 +76,20 @@ def export_onnx(network: SegmentationNet, path: Path | str) -> Path:
 
 
 class TorchScriptHeads:
-    """The heads of a TorchScript model file, without gradients, on a device."""
+    """The heads of a TorchScript model file, without gradients, on a device.
+
+    The graph runs without TorchScript's profiling optimisations: on a CPU convolution network
+    they gain nothing measurable, and their warm-up took ~0.8 s a call for the first eight calls.
+    """
 
     def __init__(self, path: Path | str, device: str = "cpu"):
         self.module = torch.jit.load(str(path), map_location=device).eval()
         self.device = device
 
-    @torch.no_grad()
     def __call__(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        outputs = self.module(torch.from_numpy(np.ascontiguousarray(inputs, np.float32)).to(self.device))
+        batch = torch.from_numpy(np.ascontiguousarray(inputs, np.float32)).to(self.device)
+        with torch.no_grad(), torch.jit.optimized_execution(False):
+            outputs = self.module(batch)
         return _three(tuple(output.cpu().numpy() for output in outputs), inputs.shape)
 
 

@@ -39,6 +39,9 @@ def random_weights(tmp_path_factory) -> Path:
 
     torch.manual_seed(0)
     network = SegmentationNet(SegmentationNetConfig(width=80, height=60)).eval()
+    with torch.no_grad():  # enough centre heat for a random network's peaks to become instances
+        last = [module for module in network.instance_head.modules() if isinstance(module, torch.nn.Conv2d)][-1]
+        last.bias[0] += 0.5
     path = tmp_path_factory.mktemp("segmentation") / "random.pt"
-    save_weights(path, network, GroupingConfig(centre_threshold=0.0), catalog_hash="test", record={})
+    save_weights(path, network, GroupingConfig(), catalog_hash="test", record={})
     return path
