@@ -1,8 +1,8 @@
 # The simulated stack, one container per service, joined through a Zenoh router.
 #   docker compose up                      # a full scan of a generated room; outputs in ./out
-#   docker compose up --scale perception=2 --scale retrieval=4
+#   docker compose up --scale segmentation=2 --scale perception=2 --scale retrieval=4
 #   RECOMPOSE_SEED=3 RECOMPOSE_METHOD=frontier docker compose up     # another room, another method
-#   docker compose --profile gpu up --scale perception=0 --scale retrieval=0   # experts on a GPU
+#   docker compose --profile gpu up --scale segmentation=0 --scale perception=0 --scale retrieval=0   # experts on a GPU
 # Each `up` starts with `prepare`: it builds the CAD catalog into the cache volume when missing,
 # generates the room into ./out/scene_spec.json and writes a fresh scan id that every service
 # reads (RECOMPOSE_SCAN_FILE), so a second `up` scans anew instead of resuming the last scan.
@@ -96,6 +96,10 @@ services:
     <<: *service
     command: ["recompose", "run", "fusion", "--config", "/app/deploy/compose.yaml"]
 
+  segmentation:
+    <<: *service
+    command: ["recompose", "run", "segmentation", "--config", "/app/deploy/compose.yaml"]
+
   perception:
     <<: *service
     command: ["recompose", "run", "perception", "--config", "/app/deploy/compose.yaml"]
@@ -117,6 +121,10 @@ services:
 
   # The `gpu` profile: expert workers on the CUDA image, each reserving one NVIDIA GPU; they join
   # the same worker pools as the CPU experts (scale those to 0 to keep every request on the GPU).
+  segmentation-gpu:
+    <<: *gpu-expert
+    command: ["recompose", "run", "segmentation", "--config", "/app/deploy/compose.yaml"]
+
   perception-gpu:
     <<: *gpu-expert
     command: ["recompose", "run", "perception", "--config", "/app/deploy/compose.yaml"]

@@ -91,7 +91,8 @@ TRAFFIC: dict[str, Grant] = {
     "capture": _per_robot("capture", publishes=_topics(keys.RGBD, keys.VIEW, keys.NAV_STATUS),
                           subscribes=_topics(keys.NAV_GOAL)),
     "fusion": _per_robot("fusion", publishes=_topics(keys.FUSION_STATE),
-                         subscribes=_topics(keys.RGBD, keys.VIEW), serves=_topics(keys.FUSION_STATE)),
+                         subscribes=_topics(keys.RGBD, keys.VIEW), serves=_topics(keys.FUSION_STATE),
+                         queries=(_rpc("segmentation"),), watches=(_workers_alive("segmentation"),)),
     "planner": _per_robot("planner",
                           publishes=_topics(keys.NAV_GOAL, keys.RECOMPOSITION, keys.INTEREST, keys.SCAN_DONE),
                           subscribes=_topics(keys.FUSION_STATE, keys.NAV_STATUS),
@@ -99,6 +100,7 @@ TRAFFIC: dict[str, Grant] = {
                           watches=(_robot_alive(ANY), _workers_alive("perception"),
                                    _workers_alive("retrieval"))),
     "recorder": _per_robot("recorder", subscribes=_topics("**")),
+    "segmentation": _expert("segmentation"),
     "perception": _expert("perception"),
     "retrieval": _expert("retrieval"),
 }

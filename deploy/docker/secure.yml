@@ -32,7 +32,7 @@ services:
       - >-
         set -e;
         [ -f /certs/ca.pem ] || recompose certs init --dir /certs;
-        for role in capture fusion planner recorder perception retrieval; do
+        for role in capture fusion planner recorder segmentation perception retrieval; do
           recompose certs issue $$role --host compose --dir /certs --connect tls/router:7447 --tls-dir /certs/compose;
         done;
         recompose certs issue router --host compose --dns router --dir /certs --tls-dir /certs/compose;
@@ -55,6 +55,9 @@ services:
   fusion:
     <<: *secure-service
     environment: { RECOMPOSE_ZENOH_CONFIG: /certs/compose/fusion.json5, RECOMPOSE_CONNECT: tls/router:7447 }
+  segmentation:
+    <<: *secure-service
+    environment: { RECOMPOSE_ZENOH_CONFIG: /certs/compose/segmentation.json5, RECOMPOSE_CONNECT: tls/router:7447 }
   perception:
     <<: *secure-service
     environment: { RECOMPOSE_ZENOH_CONFIG: /certs/compose/perception.json5, RECOMPOSE_CONNECT: tls/router:7447 }

@@ -55,6 +55,8 @@ class EvalConfig:
     catalog: Path | None = None
     timeout_s: float = 1800.0
     """Per scan."""
+    segmentation: str = "learned"
+    """Masks of every scan: a segmentation expert preset, or "oracle" (services.app.scan.DemoConfig)."""
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -86,7 +88,8 @@ def run_scans(config: EvalConfig, on_scan: Callable[[str, int, dict | None], Non
             if (directory / "report.json").exists():
                 continue
             demo = DemoConfig(out=directory, seed=seed, method=method, max_views=config.max_views,
-                              renderer=config.renderer, catalog=config.catalog, timeout_s=config.timeout_s)
+                              renderer=config.renderer, catalog=config.catalog, timeout_s=config.timeout_s,
+                              segmentation=config.segmentation)
             try:
                 report = run_demo(demo)
                 (directory / "failure.txt").unlink(missing_ok=True)
@@ -133,6 +136,7 @@ def aggregate(config: EvalConfig) -> dict[str, Any]:
     }
     failures = sorted(str(p.parent.relative_to(config.out)) for p in Path(config.out).glob("scans/*/*/failure.txt"))
     return {"seeds": config.seeds, "max_views": config.max_views, "renderer": config.renderer,
+            "segmentation": config.segmentation,
             "failures": failures, **tables}
 
 

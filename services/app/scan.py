@@ -24,8 +24,10 @@ from services.app.monitor import ScanMonitor, ScanProgress
 
 log = logging.getLogger(__name__)
 
-STACK = ("capture", "fusion", "perception", "retrieval", "planner", "recorder")
+STACK = ("capture", "fusion", "segmentation", "perception", "retrieval", "planner", "recorder")
 """The services of a scan, in start order (the same set docker-compose.yml runs)."""
+ORACLE = "oracle"
+"""The segmentation source that is the simulator's ground truth (through its error model)."""
 OUTPUTS = ("recomposition.json", "scene.glb", "topdown.png", "recording.mcap")
 """What the recorder writes into the output directory."""
 
@@ -52,7 +54,10 @@ class DemoConfig:
     """Simulator renderer (pybullet lit RGB, or raycast: faster)."""
     timeout_s: float = 1800.0
     """Give up on a scan after this long."""
-    workers: dict[str, int] = field(default_factory=lambda: {"perception": 1, "retrieval": 1})
+    segmentation: str = "learned"
+    """Where the masks come from: a preset of the segmentation expert ("learned", the trained network;
+    "classical"), or "oracle": the simulator's own masks through its error model (ground truth, sim only)."""
+    workers: dict[str, int] = field(default_factory=lambda: {"segmentation": 1, "perception": 1, "retrieval": 1})
     """Expert worker processes per pool."""
     services: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Extra per-service config, merged over what the runner sets."""
@@ -85,11 +90,13 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
         raise ValueError(f"unknown method {config.method!r}; known: {', '.join(METHODS)}")
     method = METHODS[config.method]
     scan = f"{config.method}-{config.seed}-{int(time.time() * 1000)}"
+    oracle = config.segmentation == ORACLE
     services = {
         "capture": {"checkpoint_dir": str(out / "state"),
                     "sim": {"scene": str(spec_path), "seed": config.seed, "catalog": str(catalog_root),
-                            "renderer": config.renderer}},
-        "fusion": {"dense": bool(method.dense_fusion), "checkpoint_dir": str(out / "state")},
+                            "renderer": config.renderer, "masks": oracle}},
+        "fusion": {"dense": bool(method.dense_fusion), "checkpoint_dir": str(out / "state"),
+                   "segmentation": {"enabled": not oracle, "preset": "" if oracle else config.segmentation}},
         "retrieval": {"catalog_dir": str(catalog_root)},
         "planner": {"method": config.method, "max_views": config.max_views, "catalog": str(catalog_root)},
         "recorder": {"out_dir": str(out), "catalog": str(catalog_root)},
@@ -101,6 +108,8 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
 def _service_specs(config: DemoConfig) -> list[ServiceSpec]:
     specs = []
     for name in STACK:
+        if name == "segmentation" and config.segmentation == ORACLE:
+            continue  # the frames carry the simulator's masks
         count = config.workers.get(name, 1)
         specs.extend(ServiceSpec(name, instance=f"w{i}") if name in config.workers else ServiceSpec(name)
                      for i in range(count))
@@ -170,6 +179,7 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
         stack.close()
     wall_s = time.monotonic() - started
     report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
+              "segmentation": config.segmentation,
               **score(spec, catalog, out, monitor.progress, wall_s)}
     (out / "report.json").write_text(json.dumps(report, indent=1))
     return report

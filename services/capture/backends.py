@@ -91,6 +91,10 @@ class SimBackendConfig:
     """Catalog root (None: the default cache dir; built when missing)."""
     renderer: str = "pybullet"
     """Simulator renderer: pybullet (lit RGB) or raycast (faster)."""
+    masks: bool = False
+    """Publish the simulator's instance masks with each frame: ground truth through the
+    segmentation error model (sim.segmentation), the ``oracle`` segmentation preset. Off, frames
+    carry no masks, as a real camera's, and fusion asks the segmentation expert."""
 
 
 class SimBackend:
@@ -107,6 +111,7 @@ class SimBackend:
                 else generate_room(config.seed, catalog, split=config.split))
         self.simulator = Simulator(spec, catalog, SimConfig(renderer=config.renderer))
         self.simulator.reset(config.seed)
+        self.masks = config.masks
 
     @property
     def pose(self) -> RobotPose:
@@ -126,6 +131,9 @@ class SimBackend:
 
     def capture(self) -> CapturedFrame:
         frame = self.simulator.render()
+        if not self.masks:
+            return CapturedFrame(color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale, K=frame.K,
+                                 T_world_cam=frame.T_world_cam)
         return CapturedFrame(color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale, K=frame.K,
                              T_world_cam=frame.T_world_cam, instance_mask=frame.instance_mask,
                              labels=frame.labels)

@@ -9,14 +9,14 @@ reason, then back-projects depth with K and ``T_world_cam`` in one vectorised pa
 - grid points: a regular pixel subsample of every valid depth (the occupancy grid and the
   layout need coverage, not density), each flagged as belonging to a segmented object or not;
 - detections: the points of each instance label, from a denser subsample, with the label's
-  category and score (labels are arbitrary per frame; identity is association's job).
+  category, score and category distribution (labels are arbitrary per frame; identity is association's job).
 
 Invalid depth (0, nearer than ``min_depth_m`` or farther than ``max_depth_m``) is ignored.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -56,6 +56,8 @@ class Detection:
     """Segmenter confidence in [0, 1]."""
     points: np.ndarray
     """(N, 3) float32 world points of the label's valid pixels (subsampled)."""
+    category_scores: dict[str, float] = field(default_factory=dict)
+    """The segmenter's distribution over categories (empty: all of it on ``category``)."""
 
 
 @dataclass
@@ -151,8 +153,9 @@ def _detections(frame: RGBDFrame, config: IntakeConfig) -> list[Detection]:
     detections = []
     for label, start, end in zip(present.tolist(), starts.tolist(), ends.tolist(), strict=True):
         if label in described:
-            detections.append(Detection(label=label, category=described[label].category,
-                                        score=described[label].score, points=points[start:end]))
+            described_label = described[label]
+            detections.append(Detection(label=label, category=described_label.category, score=described_label.score,
+                                        points=points[start:end], category_scores=dict(described_label.category_scores)))
     return detections
 
 

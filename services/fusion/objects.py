@@ -3,7 +3,7 @@
 Every frame, each detection is associated with a tracked object (:mod:`.association`) or starts
 a new one; its points join the object's cloud voxel by voxel (one point per voxel of
 ``voxel_m``; when a cloud outgrows ``max_points`` its voxel grows until it fits, so the memory per
-object is bounded) and its category and score join the object's votes. Once per view
+object is bounded) and its score, spread over its category distribution, joins the object's votes. Once per view
 (:meth:`ObjectTracker.finalize_view`) the clouds that changed are cleaned by statistical outlier
 removal, split where they fall apart into distant components, objects that are one instance seen
 twice are merged, and versions are updated.
@@ -185,7 +185,8 @@ class ObjectTracker:
                 self.next_id += 1
                 self._cap(obj)
                 self.objects[obj.id] = obj
-            obj.votes[detection.category] = obj.votes.get(detection.category, 0.0) + detection.score
+            for category, probability in (detection.category_scores or {detection.category: 1.0}).items():
+                obj.votes[category] = obj.votes.get(category, 0.0) + detection.score * probability
             obj.n_frames += 1
             labels_to_ids[detection.label] = obj.id
         seen = set(labels_to_ids.values())

@@ -24,6 +24,7 @@ from services.fusion.intake import IntakeConfig, observe
 from services.fusion.layout import GridLayers, LayoutConfig, estimate_layout
 from services.fusion.objects import ObjectConfig, ObjectTracker
 from services.fusion.occupancy import OccupancyConfig, OccupancyMap
+from services.fusion.segmentation import FusionSegmentationConfig
 
 
 @dataclass
@@ -48,6 +49,8 @@ class FusionConfig:
     """Checkpoint root; "" = ``$RECOMPOSE_CACHE/state`` or ``~/.cache/recompose/state``."""
     view_wait_s: float = 2.0
     """How long a ViewDone waits for the last frames of its view (the service), seconds."""
+    segmentation: FusionSegmentationConfig = field(default_factory=FusionSegmentationConfig)
+    """Masks from the segmentation expert for frames that carry none (the service)."""
 
 
 class SceneFusion:

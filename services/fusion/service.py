@@ -2,7 +2,9 @@
 
 Per robot. It integrates every ``sensor/rgbd`` RGBDFrame as it comes (a frame that would corrupt
 the memory is rejected with its reason, counted in ``rejected_frames`` and logged; frames the codec
-already refuses are the runtime's ``rejected``). On ``sensor/view`` ViewDone k it runs the per-view
+already refuses are the runtime's ``rejected``), after asking the ``segmentation`` expert for the
+masks of a frame that carries none (:mod:`services.fusion.segmentation`; a frame the expert cannot
+answer for is integrated without objects and counted in ``unsegmented_frames``). On ``sensor/view`` ViewDone k it runs the per-view
 work, checkpoints its memory to ``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt`` and then
 publishes SceneState(iteration=k) on ``fusion/state`` (congestion control BLOCK, it is large), and
 answers queries on ``fusion/state`` with the latest state; on stop it finishes a view still waiting for its
@@ -25,10 +27,13 @@ from common import keys
 from common.config import service_config
 from common.logs import event
 from common.messages import RGBDFrame, ViewDone
+from common.rpc import RpcFailure
+from common.rpc_messages import SegmentReply, SegmentRequest
 from common.runtime import Service
 from services.fusion.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from services.fusion.intake import FrameRejected
 from services.fusion.scene import FusionConfig, SceneFusion
+from services.fusion.segmentation import request_frame, with_masks
 
 
 class FusionService(Service):
@@ -41,7 +46,7 @@ class FusionService(Service):
         self.config = service_config(self.deployment, "fusion", FusionConfig)
         self.fusion = SceneFusion(self.config)
         self.checkpoint_file = checkpoint_path(self.config.checkpoint_dir, self.robot, self.scan)
-        self.counters.update(frames=0, rejected_frames=0, views=0)
+        self.counters.update(frames=0, rejected_frames=0, views=0, segmented_frames=0, unsegmented_frames=0)
         self._frames_in_view = 0
         self._last_frame_seq = -1
         """Highest sequence number of the frames received since the last view."""
@@ -50,6 +55,9 @@ class FusionService(Service):
         if self.config.checkpoint:
             self.restore()
         self.state_publisher = self.publisher(keys.FUSION_STATE, large=True)
+        segmentation = self.config.segmentation
+        self.segmenter = (self.pool("segmentation", timeout_s=segmentation.timeout_s, attempts=segmentation.attempts)
+                          if segmentation.enabled else None)
         self.subscribe(keys.RGBD, RGBDFrame, self.on_frame, capacity=16)
         self.subscribe(keys.VIEW, ViewDone, self.on_view, capacity=16)
         self.serve_latest(keys.FUSION_STATE, lambda: self.fusion.latest)
@@ -71,10 +79,29 @@ class FusionService(Service):
                   iteration=self.fusion.iteration, frames=self.fusion.n_frames,
                   objects=len(self.fusion.tracker.objects))
 
+    def segmented(self, frame: RGBDFrame) -> RGBDFrame:
+        """``frame`` with the segmentation expert's masks when it carries none (unchanged if the
+        expert cannot answer: the frame still counts for the grid and the layout)."""
+        if frame.instance_mask is not None or self.segmenter is None:
+            return frame
+        config = self.config.segmentation
+        request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
+        try:
+            if not self.segmenter.workers():
+                self.segmenter.wait_for_workers(1, config.wait_for_workers_s)
+            reply = self.segmenter.call("segment", request, SegmentReply)
+        except RpcFailure as exc:
+            self.counters["unsegmented_frames"] += 1
+            event(self.log, logging.WARNING, "frame not segmented, integrating it without objects",
+                  seq=frame.header.seq, error=str(exc))
+            return frame
+        self.counters["segmented_frames"] += 1
+        return with_masks(frame, reply.results[0])
+
     def on_frame(self, frame: RGBDFrame) -> None:
         self._last_frame_seq = max(self._last_frame_seq, frame.header.seq)
         try:
-            self.fusion.integrate(frame)
+            self.fusion.integrate(self.segmented(frame))
         except FrameRejected as exc:
             self.counters["rejected_frames"] += 1
             event(self.log, logging.WARNING, "rejected frame", seq=frame.header.seq, reason=str(exc))

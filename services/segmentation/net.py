@@ -95,8 +95,8 @@ class SegmentationNet(nn.Module):
         self.decoder = nn.ModuleList(conv_bn(ins[i] + skips[i], config.decoder_channels[i])
                                      for i in range(len(config.decoder_channels)))
         last = config.decoder_channels[-1]
-        self.semantic_head = nn.Sequential(conv_bn(last, last), nn.Conv2d(last, config.n_classes, 1))
-        self.instance_head = nn.Sequential(conv_bn(last, last), nn.Conv2d(last, 3, 1))
+        self.semantic_head = nn.Conv2d(last, config.n_classes, 1)
+        self.instance_head = nn.Conv2d(last, 3, 1)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The heads at half the input resolution (training computes its losses there)."""

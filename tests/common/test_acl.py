@@ -25,7 +25,7 @@ from acl_site import eventually, free_port, make_site
 from common import acl, certs
 from common.config import DeploymentConfig, TransportConfig
 from common.transport import Bus, open_session
-from services.app.registry import SERVICES, service_class
+from services.app.registry import EXPERTS, SERVICES, service_class
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
 
@@ -48,7 +48,7 @@ def test_only_capture_publishes_sensor_data_and_nav_status():
 
 def test_only_experts_serve_rpc_and_hold_worker_tokens():
     for role, grant in acl.TRAFFIC.items():
-        expert = role in ("perception", "retrieval")
+        expert = role in EXPERTS
         assert any(k.startswith("recompose/rpc/") for k in grant.serves) == expert
         assert any(k.startswith("recompose/alive/") for k in grant.tokens) == expert
         if expert:

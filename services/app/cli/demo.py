@@ -19,6 +19,9 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
                                                          "e.g. tcp/127.0.0.1:7447.")] = None,
          renderer: Annotated[str, typer.Option(help="pybullet (lit RGB) or raycast (faster).")] = "pybullet",
          catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
+         segmentation: Annotated[str, typer.Option(
+             help="Masks from the segmentation expert's preset (learned: the trained network; classical), "
+             "or oracle: the simulator's ground truth through its error model.")] = "learned",
          timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a room with every service as its own process; write the recomposition and report.json."""
     from rich.console import Console
@@ -29,7 +32,7 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
 
     console = Console(stderr=True)
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
-                        renderer=renderer, catalog=catalog, timeout_s=timeout_s)
+                        renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation)
     raise_on_termination()  # SIGTERM stops the whole stack, then exits 128 + signal
     try:
         with Live(console=console, refresh_per_second=4, transient=False) as live:

@@ -14,6 +14,9 @@ def evaluate(seeds: Annotated[str, typer.Option(help="Room seeds, e.g. 0-9 or 1,
              out: Annotated[Path, typer.Option(help="Output directory (resumes what is there).")] = Path("out/eval"),
              max_views: Annotated[int, typer.Option(min=1, help="View budget per scan.")] = 40,
              renderer: Annotated[str, typer.Option(help="raycast (fast) or pybullet.")] = "raycast",
+             segmentation: Annotated[str, typer.Option(
+                 help="Masks: learned (the trained network), classical, or oracle (simulator ground truth "
+                 "through its error model).")] = "learned",
              replay: Annotated[bool, typer.Option(help="Table 3 by replaying the ours scans.")] = True,
              catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
              ) -> None:
@@ -31,7 +34,7 @@ def evaluate(seeds: Annotated[str, typer.Option(help="Room seeds, e.g. 0-9 or 1,
         if unknown:
             raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
         config = EvalConfig(seeds=parse_seeds(seeds), methods=chosen, out=out, max_views=max_views,
-                            renderer=renderer, replay=replay, catalog=catalog)
+                            renderer=renderer, replay=replay, catalog=catalog, segmentation=segmentation)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     total = len(config.seeds) * len(config.methods)

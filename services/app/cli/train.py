@@ -331,7 +331,7 @@ def segmentation(
         "(default: $RECOMPOSE_DATA/segmentation_test).", show_default=False)] = None,
     run_dir: RunDirOption = None,
     name: NameOption = "default",
-    steps: StepsOption = 6000,
+    steps: StepsOption = 8000,
     budget_min: BudgetOption = 240.0,
     seed: SeedOption = 0,
     threads: ThreadsOption = 2,

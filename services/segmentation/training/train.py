@@ -40,9 +40,9 @@ class SegmentationTrainConfig:
     """Segmentation dataset of test-split frames for the held-out figures."""
     run_dir: Path = field(default_factory=lambda: train_dir("segmentation") / "default")
     """Run directory: the checkpoint, then the weights and the model card."""
-    steps: int = 6000
+    steps: int = 8000
     """Optimiser steps."""
-    batch_size: int = 12
+    batch_size: int = 8
     """Frames per step."""
     optimiser: OptimiserConfig = field(default_factory=lambda: OptimiserConfig(learning_rate=2e-3, warmup_steps=200))
     """AdamW, its schedule and the gradient clip."""
@@ -52,7 +52,7 @@ class SegmentationTrainConfig:
     """Training time budget (resumed runs count their earlier time), seconds."""
     checkpoint_every_s: float = 180.0
     """Seconds between checkpoints."""
-    eval_every: int = 500
+    eval_every: int = 400
     """Steps between held-out evaluations."""
     eval_frames: int = 128
     """Held-out frames of each evaluation during training (the final one uses them all)."""

@@ -1,0 +1,69 @@
+"""Masks for the frames fusion integrates: the segmentation expert's, or the frame's own (issue 14).
+
+A frame that arrives without an instance mask (a real camera's, the simulator's by default) is
+sent to the ``segmentation`` worker pool before it is integrated, resized to ``width`` columns
+(nearest neighbour, intrinsics scaled alike: the network's input is 160 x 120, and a quarter of
+the pixels is a sixteenth of the bytes on the robot's link), and the returned label image is
+resized back to the frame (nearest). Every frame is segmented, not key frames with masks carried
+to the others by reprojection: the robot stands still for the few frames of a view, so each one
+adds a view of the objects' edges that a reprojected mask could only repeat, and one 160 x 120
+request costs the pool a few tens of milliseconds, which keeps fusion's rate above 15 frames/s
+(``recompose bench segmentation``). A frame that already carries a mask (the simulator's
+``oracle`` preset, a robot with its own segmenter) is integrated as it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from common.messages import RGBDFrame
+from common.rpc_messages import FrameMasks, SegmentFrame
+
+
+@dataclass
+class FusionSegmentationConfig:
+    """How fusion gets masks for frames that carry none."""
+
+    enabled: bool = True
+    """Ask the segmentation expert for frames without a mask (False: integrate them unsegmented)."""
+    preset: str = ""
+    """The expert's preset ("" = its default: the trained network; "classical" is the ablation)."""
+    width: int = 160
+    """Frames go to the expert resized to this width, height in proportion (0 = as captured)."""
+    timeout_s: float = 10.0
+    """Deadline of one request, all attempts together, seconds."""
+    attempts: int = 2
+    """Workers tried per request."""
+    wait_for_workers_s: float = 30.0
+    """With no worker alive, how long a frame waits for one to come up before it is integrated
+    unsegmented (the expert may start after fusion)."""
+
+    def __post_init__(self) -> None:
+        if self.width < 0 or self.timeout_s <= 0 or self.attempts < 1 or self.wait_for_workers_s < 0:
+            raise ValueError("fusion.segmentation: width, wait >= 0, timeout > 0 and attempts >= 1 expected")
+
+
+def request_frame(frame: RGBDFrame, width: int) -> SegmentFrame:
+    """The frame as the expert gets it: resized (nearest) to ``width`` columns when that is smaller."""
+    color, depth, K = np.asarray(frame.color), np.asarray(frame.depth), np.asarray(frame.K, dtype=np.float64)
+    if 0 < width < frame.width:
+        height = max(1, round(frame.height * width / frame.width))
+        sx, sy = width / frame.width, height / frame.height
+        color = cv2.resize(color, (width, height), interpolation=cv2.INTER_NEAREST)
+        depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+        K = K.copy()
+        K[0, 0], K[0, 1], K[0, 2] = K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+    return SegmentFrame(K=K, T_world_cam=np.asarray(frame.T_world_cam), color=color, depth=depth,
+                        depth_scale=frame.depth_scale)
+
+
+def with_masks(frame: RGBDFrame, masks: FrameMasks) -> RGBDFrame:
+    """``frame`` carrying the expert's masks, the label image resized (nearest) to the frame's size."""
+    mask = np.asarray(masks.instance_mask, dtype=np.int32)
+    if mask.shape != (frame.height, frame.width):
+        mask = cv2.resize(mask, (frame.width, frame.height), interpolation=cv2.INTER_NEAREST)
+    return replace(frame, instance_mask=mask, labels=list(masks.instances))

@@ -1,0 +1,112 @@
+"""Fusion asks the segmentation expert for masks of frames that carry none (issue 14)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from common import keys
+from common.codec import decode
+from common.config import DeploymentConfig, TransportConfig
+from common.messages import Health, InstanceLabel, RGBDFrame, SceneState
+from common.rpc_messages import FrameMasks
+from common.transport import Bus, Publisher, open_session
+from services.app.launcher import ServiceSpec, Stack
+from services.fusion.segmentation import request_frame, with_masks
+
+
+def _frame(width: int = 640, height: int = 480) -> RGBDFrame:
+    K = np.array([[615.0, 0.0, 319.5], [0.0, 615.0, 239.5], [0.0, 0.0, 1.0]])
+    color = np.arange(height * width * 3, dtype=np.uint32).reshape(height, width, 3).astype(np.uint8)
+    depth = (1000 + np.arange(height * width) % 3000).reshape(height, width).astype(np.uint16)
+    return RGBDFrame(K=K, width=width, height=height, color=color, depth=depth)
+
+
+def test_a_frame_goes_to_the_expert_resized_with_its_intrinsics():
+    frame = _frame()
+    request = request_frame(frame, 160)
+    assert request.color.shape == (120, 160, 3) and request.depth.shape == (120, 160)
+    # nearest neighbour at a quarter: pixel (v, u) of the request is pixel (4v, 4u) of the frame
+    assert np.array_equal(request.depth, frame.depth[::4, ::4])
+    assert np.array_equal(request.color, frame.color[::4, ::4])
+    # the pixel centres stay aligned: fx / 4, cx = (319.5 + 0.5) / 4 - 0.5
+    assert np.allclose(request.K, [[153.75, 0.0, 79.5], [0.0, 153.75, 59.5], [0.0, 0.0, 1.0]])
+    assert request_frame(frame, 0).depth.shape == (480, 640)  # 0: as captured
+    assert request_frame(frame, 1280).depth.shape == (480, 640)  # never enlarged
+
+
+def test_the_masks_come_back_at_the_frame_size():
+    frame = _frame()
+    small = np.zeros((120, 160), np.int32)
+    small[30:60, 40:80] = 7
+    label = InstanceLabel(label=7, category="chair", score=0.8, category_scores={"chair": 0.7, "sofa": 0.3})
+    masked = with_masks(frame, FrameMasks(instance_mask=small, instances=[label]))
+    assert masked.instance_mask.shape == (480, 640)
+    assert np.count_nonzero(masked.instance_mask == 7) == 120 * 160  # 30 x 40 pixels, each 4 x 4
+    assert masked.instance_mask[120:240, 160:320].min() == 7 and masked.labels == [label]
+    assert frame.instance_mask is None  # the frame itself is left alone
+
+
+def _start_bus(stack: Stack):
+    session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+    bus = Bus(session, "r1", "s1")
+    bus.subscribe(keys.topic("r1", keys.FUSION_STATE), "state")
+    bus.subscribe(keys.health("fusion", "r1-0"), "health")
+    return session, bus
+
+
+def _wait(bus: Bus, route: str, msg_type, accept, timeout_s: float = 60.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        delivery = bus.inbox.get(timeout=0.5)
+        if delivery is not None and delivery.route == route:
+            msg = decode(delivery.payload, msg_type)
+            if accept(msg):
+                return msg
+    raise AssertionError(f"no {msg_type.__name__} on {route} within {timeout_s} s")
+
+
+def _send_view(session, scan, iteration: int) -> int:
+    """Publish view ``iteration``'s frames without their masks, then its ViewDone; returns the frame count."""
+    frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
+    views = Publisher(session, keys.topic("r1", keys.VIEW), "r1", "s1")
+    time.sleep(1.0)  # let the subscriptions propagate
+    messages = [replace(m, instance_mask=None, labels=[]) for m in scan.messages(scan.views[iteration])]
+    seqs = [frames.put(message) for message in messages]
+    done = scan.view_done(iteration)
+    done.first_seq, done.last_seq = seqs[0], seqs[-1]
+    views.put(done)
+    return len(messages)
+
+
+def test_unmasked_frames_are_segmented_by_the_expert_pool(room_scans, tmp_path):
+    """A real classical worker segments every frame; fusion finds the room's objects from its masks."""
+    scan = room_scans(0)
+    services = {"fusion": {"checkpoint_dir": str(tmp_path), "segmentation": {"preset": "classical", "width": 160}}}
+    deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
+    with Stack(deployment, [ServiceSpec("segmentation", instance="w0"), ServiceSpec("fusion")]) as stack:
+        session, bus = _start_bus(stack)
+        sent = _send_view(session, scan, 0)
+        state = _wait(bus, "state", SceneState, lambda s: s.iteration == 0)
+        health = _wait(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1)
+        assert health.counters["segmented_frames"] == sent and health.counters["unsegmented_frames"] == 0
+        assert len(state.objects) >= 2
+        session.close()
+
+
+def test_without_an_expert_frames_still_build_the_grid(room_scans, tmp_path):
+    """No segmentation worker: each frame waits ``wait_for_workers_s``, then counts for the grid alone."""
+    scan = room_scans(0)
+    services = {"fusion": {"checkpoint_dir": str(tmp_path), "segmentation": {"wait_for_workers_s": 0.2},
+                           "view_wait_s": 10.0}}
+    deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
+    with Stack(deployment, [ServiceSpec("fusion")]) as stack:
+        session, bus = _start_bus(stack)
+        sent = _send_view(session, scan, 0)
+        state = _wait(bus, "state", SceneState, lambda s: s.iteration == 0)
+        health = _wait(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1)
+        assert health.counters["unsegmented_frames"] == sent and health.counters["frames"] == sent
+        assert not state.objects and (state.grid.cells > 0).sum() > 100
+        session.close()
