@@ -22,6 +22,7 @@ from services.app.cli import (
     prepare,
     scene,
     score,
+    segmentation,
     stack,
     train,
 )
@@ -41,10 +42,11 @@ evaluate.register(app)
 dataset.register(app)
 train.register(app)
 certs.register(app)
+segmentation.register(app)
 
 COMMAND_EXTRAS: dict[str, str] = {"demo": "all", "eval": "all", "bench": "all", "train": "train",
                                   "dataset": "sim", "scene": "sim", "catalog": "mesh", "prepare": "sim",
-                                  "score": "sim"}
+                                  "score": "sim", "segmentation": "workstation"}
 """The extra each command (or command group) needs; ``run`` checks its service's, ``router`` none."""
 
 
