@@ -27,6 +27,7 @@ from services.perception.worker import PerceptionConfig
 from services.planner.service import PlannerConfig
 from services.recorder.service import RecorderConfig
 from services.retrieval.worker import RetrievalConfig
+from services.segmentation.worker import SegmentationConfig
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 PAGE = REPOSITORY / "docs" / "configuration.md"
@@ -36,6 +37,7 @@ END = "<!-- END GENERATED -->"
 SERVICE_CONFIGS: dict[str, type] = {
     "capture": CaptureConfig,
     "fusion": FusionConfig,
+    "segmentation": SegmentationConfig,
     "perception": PerceptionConfig,
     "retrieval": RetrievalConfig,
     "planner": PlannerConfig,
