@@ -40,10 +40,10 @@ class SegmentationConfig:
     """The classical segmenter (the ``classical`` preset)."""
     device: str = "auto"
     """Torch device: "auto" (CUDA when present), "cpu", "cuda" or "cuda:N"."""
-    torch_threads: int = 2
-    """Threads torch (and onnxruntime) may use in this worker. 2 measured best on a 2-core machine
-    (docs/segmentation.md): one frame's convolutions split across both cores; set 1 when other
-    services share the cores."""
+    torch_threads: int = 1
+    """Threads torch (and onnxruntime) may use in this worker. 1: on the 2-core machine, with another
+    process busy on the cores, 2 threads fell from 13.5 to 1.4 frames/s (docs/segmentation.md); scale
+    out with workers instead, and raise it only on cores the worker has to itself."""
     max_frames: int = 16
     """Most frames one request may carry."""
     max_pixels: int = 1280 * 800

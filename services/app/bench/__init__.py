@@ -17,6 +17,7 @@ BENCHES: dict[str, str] = {
     "perception": "services.app.bench.perception",
     "fusion": "services.app.bench.fusion",
     "retrieval": "services.app.bench.retrieval",
+    "segmentation": "services.app.bench.segmentation",
 }
 """Benchmark name -> module path."""
 
