@@ -14,9 +14,9 @@ from common.runtime import Service
 SERVICES: dict[str, str] = {
     "capture": "services.capture.service:CaptureService",
     "fusion": "services.fusion.service:FusionService",
+    "segmentation": "services.segmentation.service:SegmentationService",
     "perception": "services.perception.service:PerceptionService",
     "retrieval": "services.retrieval.service:RetrievalService",
-    "segmentation": "services.segmentation.service:SegmentationService",
     "planner": "services.planner.service:PlannerService",
     "recorder": "services.recorder.service:RecorderService",
 }
