@@ -145,12 +145,20 @@ def test_bad_requests_are_rejected_before_any_work():
 FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(height=st.integers(0, 40), width=st.integers(0, 40), color_height=st.integers(0, 40),
-       focal=st.tuples(FLOATS, FLOATS), centre=st.tuples(FLOATS, FLOATS),
-       bottom=st.sampled_from([(0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 1.0, 1.0)]), scale=FLOATS)
+def likely(valid: st.SearchStrategy) -> st.SearchStrategy:
+    """Mostly values of ``valid``, sometimes any float (NaN and infinities included)."""
+    return st.one_of(valid, valid, FLOATS)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(height=st.integers(0, 40), width=st.integers(0, 40), color_height=st.one_of(st.none(), st.integers(0, 40)),
+       focal=st.tuples(likely(st.floats(0.5, 500)), likely(st.floats(0.5, 500))),
+       centre=st.tuples(likely(st.floats(0, 40)), likely(st.floats(0, 40))),
+       bottom=st.sampled_from([(0.0, 0.0, 1.0), (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 1.0, 1.0)]),
+       scale=likely(st.floats(1e-6, 1.0)))
 def test_fuzzed_frames_are_either_accepted_whole_or_rejected_with_bad_request(height, width, color_height, focal, centre,
                                                                              bottom, scale):
+    color_height = height if color_height is None else color_height
     K = np.array([[focal[0], 0.0, centre[0]], [0.0, focal[1], centre[1]], bottom])
     frame = SegmentFrame(K=K, color=np.zeros((color_height, width, 3), np.uint8),
                          depth=np.ones((height, width), np.uint16), depth_scale=scale)
