@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 
 from common.messages import RGBDFrame
-from common.rpc_messages import FrameMasks, SegmentFrame
+from common.rpc import WorkerPool
+from common.rpc_messages import FrameMasks, SegmentFrame, SegmentReply, SegmentRequest
 
 
 @dataclass
@@ -67,3 +68,15 @@ def with_masks(frame: RGBDFrame, masks: FrameMasks) -> RGBDFrame:
     if mask.shape != (frame.height, frame.width):
         mask = cv2.resize(mask, (frame.width, frame.height), interpolation=cv2.INTER_NEAREST)
     return replace(frame, instance_mask=mask, labels=list(masks.instances))
+
+
+def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConfig) -> RGBDFrame:
+    """``frame`` with the pool's masks, waiting up to ``wait_for_workers_s`` for a worker when none
+    is alive; a frame that carries a mask comes back as it is. Raises :class:`common.rpc.RpcFailure`."""
+    if frame.instance_mask is not None:
+        return frame
+    if not pool.workers():
+        pool.wait_for_workers(1, config.wait_for_workers_s)
+    reply = pool.call("segment", SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset),
+                      SegmentReply)
+    return with_masks(frame, reply.results[0])

@@ -28,12 +28,11 @@ from common.config import service_config
 from common.logs import event
 from common.messages import RGBDFrame, ViewDone
 from common.rpc import RpcFailure
-from common.rpc_messages import SegmentReply, SegmentRequest
 from common.runtime import Service
 from services.fusion.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from services.fusion.intake import FrameRejected
 from services.fusion.scene import FusionConfig, SceneFusion
-from services.fusion.segmentation import request_frame, with_masks
+from services.fusion.segmentation import segmented
 
 
 class FusionService(Service):
@@ -84,19 +83,15 @@ class FusionService(Service):
         expert cannot answer: the frame still counts for the grid and the layout)."""
         if frame.instance_mask is not None or self.segmenter is None:
             return frame
-        config = self.config.segmentation
-        request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
         try:
-            if not self.segmenter.workers():
-                self.segmenter.wait_for_workers(1, config.wait_for_workers_s)
-            reply = self.segmenter.call("segment", request, SegmentReply)
+            masked = segmented(frame, self.segmenter, self.config.segmentation)
         except RpcFailure as exc:
             self.counters["unsegmented_frames"] += 1
             event(self.log, logging.WARNING, "frame not segmented, integrating it without objects",
                   seq=frame.header.seq, error=str(exc))
             return frame
         self.counters["segmented_frames"] += 1
-        return with_masks(frame, reply.results[0])
+        return masked
 
     def on_frame(self, frame: RGBDFrame) -> None:
         self._last_frame_seq = max(self._last_frame_seq, frame.header.seq)

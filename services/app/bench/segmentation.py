@@ -17,7 +17,9 @@ resizes each frame to the network's input). Figures:
   (:func:`services.segmentation.training.evaluate.evaluate_segmenter`): a ``segmentation`` dataset of
   test-split rooms and models, ``--held-out DIR`` or ``$RECOMPOSE_DATA/segmentation_test``, built
   there with seed 1 when missing;
-- ``fusion_fps_with_segmentation``: :func:`fusion_fps_with_segmentation`'s slot.
+- ``fusion_fps_with_segmentation``: fusion's frames per second on a replayed stream of 640x480
+  frames without masks, each segmented by a real worker over Zenoh before it is integrated
+  (:func:`fusion_fps_with_segmentation`), and ``fusion_segment_ms`` the segmentation round trip.
 
 Without installed weights the learned figures are left out and ``learned`` says why.
 """
@@ -25,6 +27,7 @@ Without installed weights the learned figures are left out and ``learned`` says 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -158,9 +161,53 @@ def worker_peak_mb(frames: list[SegmentFrame], requests: int) -> tuple[float, st
 
 
 def fusion_fps_with_segmentation(quick: bool) -> dict[str, float | int | str]:
-    """Slot for fusion's rate on a replayed frame stream with the segmentation pool in the loop
-    (issue 14's ``fusion_fps_with_segmentation``): filled in where fusion asks this pool for masks."""
-    return {}
+    """Fusion's frame rate with the segmentation pool in the loop, on a replayed frame stream.
+
+    The frames of the fusion benchmark's speed room (``services.app.bench.fusion``: 640x480, 8
+    headings per free position) are pre-rendered without their masks and encoded as capture
+    publishes them; each is then decoded, sent to a real ``recompose run segmentation`` worker over
+    Zenoh as fusion sends it (:func:`services.fusion.segmentation.segmented`: 160 columns, the
+    default preset) and integrated, one after the other as the fusion service does.
+    ``segment_ms`` is the mean round trip of the segmentation request.
+    """
+    from common.codec import decode, encode
+    from common.config import DeploymentConfig, TransportConfig
+    from common.messages import RGBDFrame
+    from common.rpc import WorkerPool
+    from common.transport import open_session
+    from services.app.bench.fusion import SPEED_ROOM_OBJECTS, SPEED_SPACING_M, _room, _views
+    from services.app.launcher import ServiceSpec, Stack
+    from services.fusion.scene import FusionConfig, SceneFusion
+    from services.fusion.segmentation import FusionSegmentationConfig, segmented
+    from sim.catalog import ensure_catalog
+    from sim.simulator import SimConfig, Simulator
+
+    catalog = ensure_catalog(progress=False)
+    _, spec = _room(catalog, lambda s: len(s.objects) == SPEED_ROOM_OBJECTS)
+    with Simulator(spec, catalog, SimConfig(renderer="raycast")) as sim:
+        views = list(_views(sim, SPEED_SPACING_M))[:2 if quick else 6]
+    payloads = [encode(replace(message, instance_mask=None, labels=[])) for _, messages in views for message in messages]
+    fusion, config = SceneFusion(FusionConfig(checkpoint=False)), FusionSegmentationConfig()
+    with Stack(DeploymentConfig(robot="bench", scan="bench"), [ServiceSpec("segmentation")], restart=False) as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        pool = WorkerPool(session, "segmentation", robot="bench", scan="bench", timeout_s=60)
+        try:
+            if not pool.wait_for_workers(1, timeout_s=60):
+                raise RuntimeError("the segmentation worker did not come up")
+            fusion.integrate(segmented(decode(payloads[0], RGBDFrame), pool, config))  # warm-up
+            segment_s, started = 0.0, time.perf_counter()
+            for payload in payloads:
+                frame = decode(payload, RGBDFrame)
+                asked = time.perf_counter()
+                frame = segmented(frame, pool, config)
+                segment_s += time.perf_counter() - asked
+                fusion.integrate(frame)
+            elapsed = time.perf_counter() - started
+        finally:
+            pool.close()
+            session.close()
+    return {"fusion_fps_with_segmentation": round(len(payloads) / elapsed, 2),
+            "fusion_segment_ms": round(1e3 * segment_s / len(payloads), 1), "fusion_stream_frames": len(payloads)}
 
 
 def run(quick: bool = False, held_out: Path | str | None = None) -> dict[str, float | int | str]:
