@@ -17,6 +17,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "open3d": "robot", "cv2": "robot", "shapely": "robot",
     "trimesh": "mesh", "manifold3d": "mesh", "rtree": "mesh", "networkx": "mesh", "mapbox_earcut": "mesh",
     "torch": "workstation", "mcap": "workstation", "matplotlib": "workstation", "PIL": "workstation",
+    "onnxruntime": "workstation", "onnx": "workstation",
     "pybullet": "sim", "fcl": "sim",
 }
 """Top-level module -> the smallest extra that installs it."""
