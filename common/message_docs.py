@@ -79,6 +79,8 @@ class Method:
 
 
 RPC_METHODS = (
+    Method("segmentation", "segment", rpc_messages.SegmentRequest, rpc_messages.SegmentReply,
+           "Instance masks with a category distribution and a score per instance, per RGB-D frame (fusion asks)."),
     Method("perception", "pose", rpc_messages.PoseRequest, rpc_messages.PoseReply,
            "Amodal OBB and shape feature per object scan."),
     Method("perception", "relate", rpc_messages.RelateRequest, rpc_messages.RelateReply,
@@ -145,7 +147,7 @@ def _keys_section() -> list[str]:
               f"| `{_pattern(keys.robot_alive('ROBOT', 'SERVICE'), robot='ROBOT', service='SERVICE')}` | "
               "each per-robot service (capture, fusion, planner, recorder) |",
               f"| `{_pattern(keys.worker_alive('SERVICE', 'WORKER'), service='SERVICE', worker='WORKER')}` | "
-              "each expert worker (perception, retrieval); callers find workers with "
+              "each expert worker (segmentation, perception, retrieval); callers find workers with "
               f"`{_pattern(keys.workers_alive('SERVICE'), service='SERVICE')}` |", ""]
     return lines
 

@@ -77,6 +77,6 @@ def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConf
         return frame
     if not pool.workers():
         pool.wait_for_workers(1, config.wait_for_workers_s)
-    reply = pool.call("segment", SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset),
-                      SegmentReply)
+    request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
+    reply = pool.call("segment", request, SegmentReply)
     return with_masks(frame, reply.results[0])

@@ -106,8 +106,9 @@ def test_traffic_table_matches_the_services():
 
 
 def test_rpc_replies_are_the_callers_reply_types():
-    """The reply type each caller decodes (planner's Recomposer) is the one the table names."""
-    source = (ROOT / "services" / "planner" / "recomposer.py").read_text()
+    """The reply type each caller decodes (planner's Recomposer, fusion's segmentation) is the one the table names."""
+    source = "\n".join((ROOT / path).read_text() for path in ("services/planner/recomposer.py",
+                                                               "services/fusion/segmentation.py"))
     for method in RPC_METHODS:
         if method.service == "*":
             continue

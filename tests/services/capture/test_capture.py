@@ -13,6 +13,7 @@ from common.config import DeploymentConfig, TransportConfig
 from common.messages import NavGoal, NavStatus, RGBDFrame, RobotPose, ViewDone
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
+from services.capture.backends import SimBackend, SimBackendConfig
 from services.capture.service import resample_path
 
 
@@ -84,7 +85,7 @@ def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, 
         assert views[0].last_seq == frames[1].header.seq
         assert views[0].odometry.distance_m == 0 and abs(views[0].pose.x - start.x) < 1e-9
         assert frames[0].depth.shape == (480, 640) and (frames[0].depth > 0).mean() > 0.5
-        assert frames[0].instance_mask is not None
+        assert frames[0].instance_mask is None and not frames[0].labels, "a camera's frames carry no ground truth"
         # a short straight move then a turn: 0.5 m at 0.5 m/s plus turning, at the right place
         heading = start.yaw
         target = np.array([start.x + 0.3 * np.cos(heading), start.y + 0.3 * np.sin(heading)])
@@ -132,3 +133,15 @@ def test_an_unreadable_checkpoint_is_set_aside_and_capture_starts_clean(small_ro
     assert (tmp_path / "r1" / "s1" / "capture.json.bad").read_text().startswith('{"iteration": 7')
     assert '"iteration": 0' in checkpoint.read_text()  # the clean start's own checkpoint
     assert "unreadable checkpoint set aside" in (tmp_path / "logs" / "capture.log").read_text()
+
+
+def test_only_the_oracle_preset_publishes_the_simulators_masks(small_room, tiny_catalog):
+    _, path = small_room
+    for masks in (False, True):
+        backend = SimBackend(SimBackendConfig(scene=str(path), catalog=str(tiny_catalog.root), renderer="raycast",
+                                              masks=masks))
+        try:
+            frame = backend.capture()
+        finally:
+            backend.close()
+        assert (frame.instance_mask is not None) == masks and (masks or not frame.labels)
