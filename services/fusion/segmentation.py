@@ -14,13 +14,16 @@ request costs the pool a few tens of milliseconds, which keeps fusion's rate abo
 
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from common.messages import RGBDFrame
-from common.rpc import WorkerPool
+from common.rpc import RpcFailure, WorkerPool
 from common.rpc_messages import FrameMasks, SegmentFrame, SegmentReply, SegmentRequest
 
 
@@ -38,13 +41,15 @@ class FusionSegmentationConfig:
     """Deadline of one request, all attempts together, seconds."""
     attempts: int = 2
     """Workers tried per request."""
+    in_flight: int = 2
+    """Frames being segmented at once ahead of their integration (integration keeps their order)."""
     wait_for_workers_s: float = 30.0
     """With no worker alive, how long a frame waits for one to come up before it is integrated
     unsegmented (the expert may start after fusion)."""
 
     def __post_init__(self) -> None:
-        if self.width < 0 or self.timeout_s <= 0 or self.attempts < 1 or self.wait_for_workers_s < 0:
-            raise ValueError("fusion.segmentation: width, wait >= 0, timeout > 0 and attempts >= 1 expected")
+        if self.width < 0 or self.timeout_s <= 0 or min(self.attempts, self.in_flight) < 1 or self.wait_for_workers_s < 0:
+            raise ValueError("fusion.segmentation: width, wait >= 0, timeout > 0, attempts and in_flight >= 1 expected")
 
 
 def request_frame(frame: RGBDFrame, width: int) -> SegmentFrame:
@@ -80,3 +85,46 @@ def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConf
     request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
     reply = pool.call("segment", request, SegmentReply)
     return with_masks(frame, reply.results[0])
+
+
+class SegmentingQueue:
+    """Frames in arrival order, each without masks sent to the pool as it comes: up to
+    ``in_flight`` requests run at once (in threads) while the caller integrates earlier frames,
+    so the expert's latency overlaps fusion's own work; frames come out in the order they went in."""
+
+    def __init__(self, pool: WorkerPool | None, config: FusionSegmentationConfig):
+        self.pool, self.config = pool, config
+        self._threads = ThreadPoolExecutor(config.in_flight, thread_name_prefix="segment")
+        self._queue: deque[tuple[RGBDFrame, Future | None]] = deque()
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def _segment(self, frame: RGBDFrame) -> tuple[RGBDFrame, RpcFailure | None]:
+        try:
+            return segmented(frame, self.pool, self.config), None
+        except RpcFailure as exc:
+            return frame, exc
+
+    def put(self, frame: RGBDFrame) -> None:
+        """Queue a frame, asking for its masks when it has none (and there is a pool)."""
+        needs_masks = frame.instance_mask is None and self.pool is not None
+        self._queue.append((frame, self._threads.submit(self._segment, frame) if needs_masks else None))
+
+    def take(self, wait: bool) -> Iterator[tuple[RGBDFrame, RpcFailure | None, bool]]:
+        """(frame, failure or None, whether it was sent for masks) of the frames whose turn has come:
+        those at the head whose masks are in, every frame when ``wait`` (waiting for the masks), and
+        always enough that no more than ``in_flight`` stay queued."""
+        while self._queue:
+            frame, request = self._queue[0]
+            if not (wait or request is None or request.done() or len(self._queue) > self.config.in_flight):
+                return
+            self._queue.popleft()
+            if request is None:
+                yield frame, None, False
+            else:
+                yield *request.result(), True
+
+    def close(self) -> None:
+        """Stop the threads (after the queue was taken)."""
+        self._threads.shutdown()

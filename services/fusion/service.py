@@ -4,7 +4,9 @@ Per robot. It integrates every ``sensor/rgbd`` RGBDFrame as it comes (a frame th
 the memory is rejected with its reason, counted in ``rejected_frames`` and logged; frames the codec
 already refuses are the runtime's ``rejected``), after asking the ``segmentation`` expert for the
 masks of a frame that carries none (:mod:`services.fusion.segmentation`; a frame the expert cannot
-answer for is integrated without objects and counted in ``unsegmented_frames``). On ``sensor/view`` ViewDone k it runs the per-view
+answer for is integrated without objects and counted in ``unsegmented_frames``). Up to
+``segmentation.in_flight`` frames are segmented at once while earlier ones are integrated, always in
+the order they came, so the expert's latency overlaps fusion's own work. On ``sensor/view`` ViewDone k it runs the per-view
 work, checkpoints its memory to ``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt`` and then
 publishes SceneState(iteration=k) on ``fusion/state`` (congestion control BLOCK, it is large), and
 answers queries on ``fusion/state`` with the latest state; on stop it finishes a view still waiting for its
@@ -27,12 +29,11 @@ from common import keys
 from common.config import service_config
 from common.logs import event
 from common.messages import RGBDFrame, ViewDone
-from common.rpc import RpcFailure
 from common.runtime import Service
 from services.fusion.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from services.fusion.intake import FrameRejected
 from services.fusion.scene import FusionConfig, SceneFusion
-from services.fusion.segmentation import segmented
+from services.fusion.segmentation import SegmentingQueue
 
 
 class FusionService(Service):
@@ -57,7 +58,10 @@ class FusionService(Service):
         segmentation = self.config.segmentation
         self.segmenter = (self.pool("segmentation", timeout_s=segmentation.timeout_s, attempts=segmentation.attempts)
                           if segmentation.enabled else None)
+        self.frames = SegmentingQueue(self.segmenter, segmentation)
+        """Frames received and not yet integrated, each with its segmentation request."""
         self.subscribe(keys.RGBD, RGBDFrame, self.on_frame, capacity=16)
+        self.every(0.01, self.integrate_ready)
         self.subscribe(keys.VIEW, ViewDone, self.on_view, capacity=16)
         self.serve_latest(keys.FUSION_STATE, lambda: self.fusion.latest)
         self.every(0.1, self.check_pending)
@@ -78,25 +82,27 @@ class FusionService(Service):
                   iteration=self.fusion.iteration, frames=self.fusion.n_frames,
                   objects=len(self.fusion.tracker.objects))
 
-    def segmented(self, frame: RGBDFrame) -> RGBDFrame:
-        """``frame`` with the segmentation expert's masks when it carries none (unchanged if the
-        expert cannot answer: the frame still counts for the grid and the layout)."""
-        if frame.instance_mask is not None or self.segmenter is None:
-            return frame
-        try:
-            masked = segmented(frame, self.segmenter, self.config.segmentation)
-        except RpcFailure as exc:
-            self.counters["unsegmented_frames"] += 1
-            event(self.log, logging.WARNING, "frame not segmented, integrating it without objects",
-                  seq=frame.header.seq, error=str(exc))
-            return frame
-        self.counters["segmented_frames"] += 1
-        return masked
-
     def on_frame(self, frame: RGBDFrame) -> None:
+        """Queue a frame (sent to the expert when it has no masks) and integrate those whose turn has come."""
+        self.frames.put(frame)
+        self.integrate_ready()
+
+    def integrate_ready(self, wait: bool = False) -> None:
+        """Integrate the queued frames whose masks are in (all of them, waiting, when ``wait``)."""
+        for frame, failure, sent in self.frames.take(wait):
+            if failure is not None:
+                self.counters["unsegmented_frames"] += 1
+                event(self.log, logging.WARNING, "frame not segmented, integrating it without objects",
+                      seq=frame.header.seq, error=str(failure))
+            elif sent:
+                self.counters["segmented_frames"] += 1
+            self.integrate(frame)
+
+    def integrate(self, frame: RGBDFrame) -> None:
+        """Integrate one frame, then finish a view that was waiting for it."""
         self._last_frame_seq = max(self._last_frame_seq, frame.header.seq)
         try:
-            self.fusion.integrate(self.segmented(frame))
+            self.fusion.integrate(frame)
         except FrameRejected as exc:
             self.counters["rejected_frames"] += 1
             event(self.log, logging.WARNING, "rejected frame", seq=frame.header.seq, reason=str(exc))
@@ -120,6 +126,8 @@ class FusionService(Service):
 
     def check_pending(self) -> None:
         """Finish a view whose last frames did not come within ``view_wait_s``."""
+        if self._pending is not None and time.monotonic() >= self._pending[1]:
+            self.integrate_ready(wait=True)  # frames still being segmented are not missing
         if self._pending is not None and time.monotonic() >= self._pending[1]:
             event(self.log, logging.WARNING, "view's last frames missing, fusing without them",
                   iteration=self._pending[0].iteration, last_seq=self._pending[0].last_seq,
@@ -150,6 +158,8 @@ class FusionService(Service):
         checkpoint the frames integrated since the last view, so a restart loses nothing."""
         if not hasattr(self, "state_publisher"):  # configure failed before it could fuse
             return
+        self.integrate_ready(wait=True)
+        self.frames.close()
         if self._pending is not None:
             self.finish_view(self._pending[0])
         elif self.config.checkpoint and self._frames_in_view:

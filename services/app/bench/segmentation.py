@@ -167,8 +167,9 @@ def fusion_fps_with_segmentation(quick: bool) -> dict[str, float | int | str]:
     headings per free position) are pre-rendered without their masks and encoded as capture
     publishes them; each is then decoded, sent to a real ``recompose run segmentation`` worker over
     Zenoh as fusion sends it (:func:`services.fusion.segmentation.segmented`: 160 columns, the
-    default preset) and integrated, one after the other as the fusion service does.
-    ``segment_ms`` is the mean round trip of the segmentation request.
+    default preset) and integrated in order, with ``in_flight`` requests overlapping the integration
+    of earlier frames as the fusion service does (:class:`services.fusion.segmentation.SegmentingQueue`).
+    ``fusion_segment_ms`` is the mean round trip of one segmentation request alone.
     """
     from common.codec import decode, encode
     from common.config import DeploymentConfig, TransportConfig
@@ -178,7 +179,7 @@ def fusion_fps_with_segmentation(quick: bool) -> dict[str, float | int | str]:
     from services.app.bench.fusion import SPEED_ROOM_OBJECTS, SPEED_SPACING_M, _room, _views
     from services.app.launcher import ServiceSpec, Stack
     from services.fusion.scene import FusionConfig, SceneFusion
-    from services.fusion.segmentation import FusionSegmentationConfig, segmented
+    from services.fusion.segmentation import FusionSegmentationConfig, SegmentingQueue, segmented
     from sim.catalog import ensure_catalog
     from sim.simulator import SimConfig, Simulator
 
@@ -195,19 +196,26 @@ def fusion_fps_with_segmentation(quick: bool) -> dict[str, float | int | str]:
             if not pool.wait_for_workers(1, timeout_s=60):
                 raise RuntimeError("the segmentation worker did not come up")
             fusion.integrate(segmented(decode(payloads[0], RGBDFrame), pool, config))  # warm-up
-            segment_s, started = 0.0, time.perf_counter()
+            frames = SegmentingQueue(pool, config)
+            started = time.perf_counter()
             for payload in payloads:
-                frame = decode(payload, RGBDFrame)
-                asked = time.perf_counter()
-                frame = segmented(frame, pool, config)
-                segment_s += time.perf_counter() - asked
+                frames.put(decode(payload, RGBDFrame))
+                for frame, _, _ in frames.take(wait=False):
+                    fusion.integrate(frame)
+            for frame, _, _ in frames.take(wait=True):
                 fusion.integrate(frame)
             elapsed = time.perf_counter() - started
+            frames.close()
+            single_started = time.perf_counter()
+            for payload in payloads[:10]:
+                segmented(decode(payload, RGBDFrame), pool, config)
+            segment_s = (time.perf_counter() - single_started) / 10
         finally:
             pool.close()
             session.close()
     return {"fusion_fps_with_segmentation": round(len(payloads) / elapsed, 2),
-            "fusion_segment_ms": round(1e3 * segment_s / len(payloads), 1), "fusion_stream_frames": len(payloads)}
+            "fusion_segment_ms": round(1e3 * segment_s, 1), "fusion_stream_frames": len(payloads),
+            "fusion_segment_in_flight": config.in_flight}
 
 
 def run(quick: bool = False, held_out: Path | str | None = None) -> dict[str, float | int | str]:
