@@ -66,7 +66,7 @@ def card_text(payload_metadata: dict[str, Any], network: dict[str, Any], size_by
         f"{held['seed']}, `{record['held_out']}`), rooms never used in training",
         f"- catalog hash trained on: `{payload_metadata['catalog_hash']}`",
         f"- training: {record['steps']} steps of {record['batch_size']} frames, {record['train_time_s'] / 60:.1f} min on "
-        f"{record['threads']} CPU threads (torch {record['torch']}), seed {record['seed']}"
+        f"{record['threads']} CPU thread{'s' if record['threads'] != 1 else ''} (torch {record['torch']}), seed {record['seed']}"
         + (", resumed from a checkpoint" if record["resumed"] else ""),
         f"- held-out mask AP50 {metrics['ap50']:.3f} (mean over categories), class-agnostic AP50 "
         f"{metrics['ap50_agnostic']:.3f}, semantic mIoU {metrics['miou']:.3f}",

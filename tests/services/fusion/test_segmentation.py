@@ -14,7 +14,7 @@ from common.messages import Health, InstanceLabel, RGBDFrame, SceneState
 from common.rpc_messages import FrameMasks
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
-from services.fusion.segmentation import request_frame, with_masks
+from services.fusion.segmentation import FusionSegmentationConfig, request_frame, with_masks
 
 
 def _frame(width: int = 640, height: int = 480) -> RGBDFrame:
@@ -42,11 +42,25 @@ def test_the_masks_come_back_at_the_frame_size():
     small = np.zeros((120, 160), np.int32)
     small[30:60, 40:80] = 7
     label = InstanceLabel(label=7, category="chair", score=0.8, category_scores={"chair": 0.7, "sofa": 0.3})
-    masked = with_masks(frame, FrameMasks(instance_mask=small, instances=[label]))
+    masked = with_masks(frame, FrameMasks(instance_mask=small, instances=[label]),
+                        FusionSegmentationConfig(edge_erosion_px=0))
     assert masked.instance_mask.shape == (480, 640)
     assert np.count_nonzero(masked.instance_mask == 7) == 120 * 160  # 30 x 40 pixels, each 4 x 4
     assert masked.instance_mask[120:240, 160:320].min() == 7 and masked.labels == [label]
     assert frame.instance_mask is None  # the frame itself is left alone
+    eroded = with_masks(frame, FrameMasks(instance_mask=small, instances=[label]),
+                        FusionSegmentationConfig(edge_erosion_px=3))
+    assert np.count_nonzero(eroded.instance_mask == 7) == (120 - 6) * (160 - 6)  # 3 px off every edge
+
+
+def test_instances_under_the_minimum_score_are_dropped():
+    small = np.zeros((120, 160), np.int32)
+    small[10:20, 10:20], small[50:60, 50:60] = 1, 2
+    labels = [InstanceLabel(label=1, category="lamp", score=0.3), InstanceLabel(label=2, category="bed", score=0.9)]
+    masked = with_masks(_frame(), FrameMasks(instance_mask=small, instances=labels),
+                        FusionSegmentationConfig(min_score=0.4))
+    assert [label.label for label in masked.labels] == [2]
+    assert set(np.unique(masked.instance_mask)) == {0, 2}
 
 
 def _start_bus(stack: Stack):
