@@ -59,6 +59,7 @@ def test_sigterm_stops_the_demo_and_its_whole_stack(tiny_catalog, tmp_path):
 
     import psutil
 
+    from services.app.registry import EXPERTS
     from services.app.scan import STACK
 
     command = [sys.executable, "-m", "services.app.cli", "demo", "--catalog", str(tiny_catalog.root),
@@ -67,7 +68,7 @@ def test_sigterm_stops_the_demo_and_its_whole_stack(tiny_catalog, tmp_path):
                             env={**os.environ, "RECOMPOSE_CACHE": str(tmp_path / "cache")})
     try:
         deadline = time.monotonic() + 180
-        logs = [tmp_path / "logs" / f"{name}{'-w0' if name in ('perception', 'retrieval') else ''}.log"
+        logs = [tmp_path / "logs" / f"{name}{'-w0' if name in EXPERTS else ''}.log"
                 for name in STACK]
         while not all(log.exists() and " started " in log.read_text() for log in logs):
             assert time.monotonic() < deadline and demo.poll() is None, "the demo's stack did not come up"
