@@ -42,8 +42,8 @@ class FusionSegmentationConfig:
     attempts: int = 2
     """Workers tried per request."""
     min_score: float = 0.4
-    """Instances the expert scores lower are ignored (on held-out frames this kept 93 % of the network's
-    true instances and dropped 60 % of its false ones)."""
+    """Instances the expert scores lower are ignored (on 200 development frames of training rooms this
+    kept 93 % of the network's true instances, IoU >= 0.5, and dropped 65 % of its false ones)."""
     edge_erosion_px: int = 3
     """Each returned mask loses the pixels within this many pixels of its edge at the frame's size, where
     a mask resized from the expert's resolution bleeds onto the background (0 = none)."""
