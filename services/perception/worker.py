@@ -27,6 +27,7 @@ from common.logs import event
 from common.messages import Layout
 from common.rpc_messages import PoseReply, PoseRequest, RelateReply, RelateRequest
 from common.runtime import BadRequest
+from common.torch_device import resolve_device
 from services.perception.classical_pose import ClassicalPoseConfig
 from services.perception.presets import UnknownPreset, build, choose_preset
 from services.perception.relate_classical import RelateClassicalConfig
@@ -73,12 +74,8 @@ class PerceptionWorker:
     def device(self) -> str:
         """The resolved torch device (resolving imports torch and sets its thread count)."""
         if self._device is None:
-            import torch
-
-            torch.set_num_threads(max(1, self.config.torch_threads))
-            wanted = self.config.device
-            self._device = ("cuda" if torch.cuda.is_available() else "cpu") if wanted == "auto" else wanted
-            event(log, logging.INFO, "device", device=self._device, threads=torch.get_num_threads())
+            self._device = resolve_device(self.config.device, self.config.torch_threads)
+            event(log, logging.INFO, "device", device=self._device, threads=max(1, self.config.torch_threads))
         return self._device
 
     def implementation(self, method: str, requested: str) -> tuple[str, Any]:

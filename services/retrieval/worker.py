@@ -30,6 +30,7 @@ from common.logs import event
 from common.messages import Candidate, PlacedObject
 from common.rpc_messages import RetrieveReply, RetrieveRequest
 from common.runtime import BadRequest
+from common.torch_device import resolve_device
 from common.weights_file import check_catalog
 from services.retrieval.learned import LearnedConfig
 from services.retrieval.model_bank import ModelBank, ModelBankConfig, default_cache_dir
@@ -84,14 +85,6 @@ def resolve_weights(configured: str) -> Path | None:
             raise FileNotFoundError(f"retrieval weights {path} not found")
         return path
     return SHIPPED_WEIGHTS if SHIPPED_WEIGHTS.is_file() else None
-
-
-def resolve_device(wanted: str, threads: int) -> str:
-    """The torch device for ``wanted`` ("auto" = CUDA when present); sets torch's thread count."""
-    import torch
-
-    torch.set_num_threads(max(1, threads))
-    return ("cuda" if torch.cuda.is_available() else "cpu") if wanted == "auto" else wanted
 
 
 def cache_dir_of(config: RetrievalConfig, catalog: Catalog) -> Path:

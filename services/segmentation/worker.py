@@ -24,6 +24,7 @@ import numpy as np
 from common.logs import event
 from common.rpc_messages import SegmentFrame, SegmentReply, SegmentRequest
 from common.runtime import BadRequest
+from common.torch_device import resolve_device
 from services.segmentation.classical import ClassicalSegmenterConfig
 from services.segmentation.grouping import GroupingConfig
 from services.segmentation.instances import to_frame_masks
@@ -79,12 +80,8 @@ class SegmentationWorker:
     def device(self) -> str:
         """The resolved torch device (resolving imports torch and sets its thread count)."""
         if self._device is None:
-            import torch
-
-            torch.set_num_threads(max(1, self.config.torch_threads))
-            wanted = self.config.device
-            self._device = ("cuda" if torch.cuda.is_available() else "cpu") if wanted == "auto" else wanted
-            event(log, logging.INFO, "device", device=self._device, threads=torch.get_num_threads())
+            self._device = resolve_device(self.config.device, self.config.torch_threads)
+            event(log, logging.INFO, "device", device=self._device, threads=max(1, self.config.torch_threads))
         return self._device
 
     def implementation(self, requested: str) -> tuple[str, Any]:

@@ -78,6 +78,15 @@ def completed_shards(root: Path | str) -> list[Path]:
             if entry["index"] < manifest["n_shards"]]
 
 
+def completed_samples(root: Path | str) -> int:
+    """Samples in the completed shards of the dataset at ``root`` (0 when there is none)."""
+    try:
+        manifest = read_manifest(root)
+    except FileNotFoundError:
+        return 0
+    return sum(entry["samples"] for entry in manifest["shards"] if entry["index"] < manifest["n_shards"])
+
+
 def load_shard(path: Path | str) -> dict[str, np.ndarray]:
     """Every array of one shard, loaded into memory."""
     with np.load(path, allow_pickle=False) as data:

@@ -68,15 +68,10 @@ def data_root() -> Path:
 
 def held_out(kind: str, n: int) -> list[dict[str, np.ndarray]]:
     """The shards of held-out dataset ``kind`` holding at least ``n`` samples (built when missing)."""
-    from sim.datasets.shards import completed_shards, load_shard, read_manifest
+    from sim.datasets.shards import completed_samples, completed_shards, load_shard
 
     root = data_root() / f"{kind}_test"
-    try:
-        manifest = read_manifest(root)
-        done = sum(e["samples"] for e in manifest["shards"] if e["index"] < manifest["n_shards"])
-    except FileNotFoundError:
-        done = 0
-    if done < n:
+    if completed_samples(root) < n:
         from common.catalog import Catalog, CatalogNotFound
         from sim.catalog import ensure_catalog
         from sim.datasets.build import KINDS, build_dataset

@@ -91,14 +91,9 @@ def frames_per_s(worker: SegmentationWorker, preset: str, frames: list[SegmentFr
 def held_out_frames(root: Path, n: int) -> tuple[Any, list[SegmentFrame]]:
     """(training.data.Frames with the truth, the same frames as requests carry them) of the first
     ``n`` frames of the held-out dataset at ``root``, built there when it has fewer."""
-    from sim.datasets.shards import iter_shards, read_manifest
+    from sim.datasets.shards import completed_samples, iter_shards
 
-    try:
-        manifest = read_manifest(root)
-        done = sum(e["samples"] for e in manifest["shards"] if e["index"] < manifest["n_shards"])
-    except FileNotFoundError:
-        done = 0
-    if done < n:
+    if completed_samples(root) < n:
         from common.catalog import Catalog, CatalogNotFound
         from sim.catalog import ensure_catalog
         from sim.datasets.build import build_dataset

@@ -6,9 +6,9 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from bus_messages import receive  # tests/support, on sys.path via conftest
 
 from common import keys
-from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, InstanceLabel, RGBDFrame, SceneState
 from common.rpc_messages import FrameMasks
@@ -71,17 +71,6 @@ def _start_bus(stack: Stack):
     return session, bus
 
 
-def _wait(bus: Bus, route: str, msg_type, accept, timeout_s: float = 60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        delivery = bus.inbox.get(timeout=0.5)
-        if delivery is not None and delivery.route == route:
-            msg = decode(delivery.payload, msg_type)
-            if accept(msg):
-                return msg
-    raise AssertionError(f"no {msg_type.__name__} on {route} within {timeout_s} s")
-
-
 def _send_view(session, scan, iteration: int) -> int:
     """Publish view ``iteration``'s frames without their masks, then its ViewDone; returns the frame count."""
     frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
@@ -103,8 +92,8 @@ def test_unmasked_frames_are_segmented_by_the_expert_pool(room_scans, tmp_path):
     with Stack(deployment, [ServiceSpec("segmentation", instance="w0"), ServiceSpec("fusion")]) as stack:
         session, bus = _start_bus(stack)
         sent = _send_view(session, scan, 0)
-        state = _wait(bus, "state", SceneState, lambda s: s.iteration == 0)
-        health = _wait(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1)
+        state = receive(bus, "state", SceneState, lambda s: s.iteration == 0, timeout_s=60)
+        health = receive(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1, timeout_s=60)
         assert health.counters["segmented_frames"] == sent and health.counters["unsegmented_frames"] == 0
         assert len(state.objects) >= 2
         session.close()
@@ -119,8 +108,8 @@ def test_without_an_expert_frames_still_build_the_grid(room_scans, tmp_path):
     with Stack(deployment, [ServiceSpec("fusion")]) as stack:
         session, bus = _start_bus(stack)
         sent = _send_view(session, scan, 0)
-        state = _wait(bus, "state", SceneState, lambda s: s.iteration == 0)
-        health = _wait(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1)
+        state = receive(bus, "state", SceneState, lambda s: s.iteration == 0, timeout_s=60)
+        health = receive(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1, timeout_s=60)
         assert health.counters["unsegmented_frames"] == sent and health.counters["frames"] == sent
         assert not state.objects and (state.grid.cells > 0).sum() > 100
         session.close()

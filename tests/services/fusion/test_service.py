@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from bus_messages import receive  # tests/support, on sys.path via conftest
 
 from common import keys
 from common.codec import decode, encode
@@ -13,17 +14,6 @@ from common.messages import Health, SceneState
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
 from services.fusion.scene import SceneFusion
-
-
-def _receive(bus: Bus, route: str, msg_type, accept, timeout_s: float = 30.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        delivery = bus.inbox.get(timeout=0.5)
-        if delivery is not None and delivery.route == route:
-            msg = decode(delivery.payload, msg_type)
-            if accept(msg):
-                return msg
-    raise AssertionError(f"no {msg_type.__name__} on {route} within {timeout_s} s")
 
 
 def _latest(session, robot: str, timeout_s: float = 30.0) -> SceneState:
@@ -68,9 +58,9 @@ def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room
             views.put(done)
 
         send_view(0, spoil_one=True)
-        first = _receive(bus, "state", SceneState, lambda s: s.iteration == 0)
+        first = receive(bus, "state", SceneState, lambda s: s.iteration == 0)
         assert first.objects and (first.grid.cells > 0).sum() > 100 and len(first.layout.floor) >= 4
-        health = _receive(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1)
+        health = receive(bus, "health", Health, lambda h: h.counters.get("views", 0) == 1)
         assert health.counters["rejected_frames"] == 1 and health.counters["frames"] == 8
         assert (tmp_path / "r1" / "s1" / "fusion.ckpt").is_file()
 
@@ -84,7 +74,7 @@ def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room
         assert _body(restored) == _body(first)
 
         send_view(1)
-        second = _receive(bus, "state", SceneState, lambda s: s.iteration == 1)
+        second = receive(bus, "state", SceneState, lambda s: s.iteration == 1)
         bus.close()
 
     reference = SceneFusion()
@@ -107,7 +97,7 @@ def test_sigterm_checkpoints_the_frames_that_came_since_the_last_view(room_scans
         time.sleep(1.0)  # let the subscriptions propagate
         for message in scan.messages(scan.views[0]):  # a view's frames, and no ViewDone yet
             frames.put(message)
-        _receive(bus, "health", Health, lambda h: h.counters.get("frames", 0) == 8)
+        receive(bus, "health", Health, lambda h: h.counters.get("frames", 0) == 8)
         bus.close()
         fusion = stack.processes["fusion"]
         stack.stop()
