@@ -36,8 +36,7 @@ def test_short_demo_writes_every_output_with_valid_metrics(tiny_catalog, tmp_pat
     assert set(report["peak_rss_mb"]) >= {"capture", "fusion", "planner", "recorder"}
 
 
-@pytest.mark.slow
-@pytest.mark.ci
+@pytest.mark.slow  # two demos; `make test-all` runs it (CI keeps under 20 minutes)
 def test_the_same_seed_gives_the_same_views(tiny_catalog, tmp_path):
     first = _short_demo(tiny_catalog, tmp_path / "a")
     second = _short_demo(tiny_catalog, tmp_path / "b")

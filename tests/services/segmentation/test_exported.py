@@ -70,8 +70,7 @@ def test_torchscript_export_gives_the_native_heads_and_masks(native, inputs, ran
                      random_weights)
 
 
-@pytest.mark.slow
-@pytest.mark.ci
+@pytest.mark.slow  # about half a minute of export; CI checks the TorchScript path
 def test_onnx_export_gives_the_native_heads_and_masks(native, inputs, random_weights, tmp_path):
     network, metadata = native
     path = export_onnx(network, tmp_path / "segmentation.onnx")

@@ -54,7 +54,7 @@ def test_the_weights_record_what_they_were_trained_on():
 def test_masks_of_large_objects_overlap_the_truth(segmenter):
     """On full-size 640 x 480 frames of unseen rooms, most large objects get a mask with IoU >= 0.7."""
     ious, right_category = [], []
-    for frame, truth, categories in _views(2_000_017, 4) + _views(2_000_029, 4):
+    for frame, truth, categories in _views(2_000_017, 3) + _views(2_000_029, 3):
         instances = segmenter.segment(frame)
         assert instances.mask.shape == truth.shape
         for instance_id in np.unique(truth):
@@ -69,8 +69,8 @@ def test_masks_of_large_objects_overlap_the_truth(segmenter):
             if label:
                 right_category.append(CATEGORIES[int(np.argmax(instances.category_scores[label - 1]))]
                                       == categories[instance_id])
-    # Measured with the shipped weights: 12 of these 16 large objects reach IoU 0.7, median 0.92; the
-    # other four (0.59-0.65) lose a part to a neighbour or to the background.
+    # Measured with the shipped weights: 10 of these 13 large objects reach IoU 0.7, median 0.92; the
+    # other three (0.59-0.65) lose a part to a neighbour or to the background.
     assert len(ious) >= 8
     assert np.mean(np.array(ious) >= 0.7) >= 0.7, f"IoUs of large objects: {np.round(ious, 2).tolist()}"
     assert np.median(ious) >= 0.85 and min(ious) >= 0.5

@@ -10,8 +10,7 @@ from services.app.cli import app
 torch = pytest.importorskip("torch")
 
 
-@pytest.mark.slow
-@pytest.mark.ci
+@pytest.mark.slow  # CI covers the shared run-directory code with the pose command's test
 def test_train_rgcn_keeps_its_run_in_the_run_directory(tmp_path, tiny_catalog, check_run_directory):
     from services.perception.rgcn.infer import load_rgcn
 
