@@ -12,7 +12,8 @@ The encoder is a small residual CNN (four stride-2 stages, BatchNorm, ReLU) over
 channels (RGB and depth, :func:`network_input`), with an image-pooling context branch at 1/16
 resolution (as in DeepLab's ASPP) so large objects see the whole frame; a U-Net style decoder
 fuses the skips back to 1/2 resolution, where both heads run (and training's losses); for
-inference their outputs are upsampled bilinearly to the input size. At 160x120 it costs about 0.3 GMAC per frame.
+inference their outputs are upsampled bilinearly to the input size. At 160x120 its convolutions
+cost 0.21 GMAC per frame.
 """
 
 from __future__ import annotations
