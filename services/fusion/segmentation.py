@@ -62,17 +62,25 @@ class FusionSegmentationConfig:
 
 def request_frame(frame: RGBDFrame, width: int) -> SegmentFrame:
     """The frame as the expert gets it: resized (nearest) to ``width`` columns when that is smaller."""
-    color, depth, K = np.asarray(frame.color), np.asarray(frame.depth), np.asarray(frame.K, dtype=np.float64)
-    if 0 < width < frame.width:
-        height = max(1, round(frame.height * width / frame.width))
-        sx, sy = width / frame.width, height / frame.height
-        color = cv2.resize(color, (width, height), interpolation=cv2.INTER_NEAREST)
-        depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
-        K = K.copy()
-        K[0, 0], K[0, 1], K[0, 2] = K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5
-        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
-    return SegmentFrame(K=K, T_world_cam=np.asarray(frame.T_world_cam), color=color, depth=depth,
-                        depth_scale=frame.depth_scale)
+    return resized_frame(SegmentFrame(K=np.asarray(frame.K, dtype=np.float64), T_world_cam=np.asarray(frame.T_world_cam),
+                                      color=np.asarray(frame.color), depth=np.asarray(frame.depth),
+                                      depth_scale=frame.depth_scale), width)
+
+
+def resized_frame(frame: SegmentFrame, width: int) -> SegmentFrame:
+    """``frame`` resized (nearest) to ``width`` columns, height in proportion, its intrinsics scaled
+    with the pixel centres kept aligned; unchanged unless ``width`` is smaller than the frame's."""
+    height_in, width_in = np.asarray(frame.depth).shape
+    if not 0 < width < width_in:
+        return frame
+    height = max(1, round(height_in * width / width_in))
+    sx, sy = width / width_in, height / height_in
+    K = np.asarray(frame.K, dtype=np.float64).copy()
+    K[0, 0], K[0, 1], K[0, 2] = K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+    return SegmentFrame(K=K, T_world_cam=frame.T_world_cam, depth_scale=frame.depth_scale,
+                        color=cv2.resize(np.asarray(frame.color), (width, height), interpolation=cv2.INTER_NEAREST),
+                        depth=cv2.resize(np.asarray(frame.depth), (width, height), interpolation=cv2.INTER_NEAREST))
 
 
 def with_masks(frame: RGBDFrame, masks: FrameMasks, config: FusionSegmentationConfig) -> RGBDFrame:

@@ -69,3 +69,10 @@ def group_instances(semantic_logits: torch.Tensor, centre: torch.Tensor, offsets
     scores = peak_heat[kept].clamp(0.0, 1.0) * foreground_probability
     return Instances(mask=mask.numpy().astype(np.int32), category_scores=category_scores.numpy().astype(np.float32),
                      scores=scores.numpy().astype(np.float32))
+
+
+def group_batch(semantic_logits: np.ndarray, centre: np.ndarray, offsets: np.ndarray,
+                config: GroupingConfig) -> list[Instances]:
+    """:func:`group_instances` of every frame of a batch of heads ((B, C, H, W), (B, 1, H, W), (B, 2, H, W))."""
+    return [group_instances(torch.from_numpy(s), torch.from_numpy(c), torch.from_numpy(o), config)
+            for s, c, o in zip(semantic_logits, centre, offsets, strict=True)]

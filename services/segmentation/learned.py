@@ -24,7 +24,7 @@ import torch
 
 from common.rpc_messages import SegmentFrame
 from common.weights_file import load_network, save_network
-from services.segmentation.grouping import GroupingConfig, group_instances
+from services.segmentation.grouping import GroupingConfig, group_batch
 from services.segmentation.instances import Instances
 from services.segmentation.net import SegmentationNet, SegmentationNetConfig, network_input
 
@@ -105,9 +105,6 @@ class HeadsSegmenter:
         if not frames:
             return []
         inputs = np.stack([frame_input(frame, self.width, self.height) for frame in frames])
-        semantic, centre, offsets = self.heads(inputs)
-        results = []
-        for frame, s, c, o in zip(frames, semantic, centre, offsets, strict=True):
-            instances = group_instances(torch.from_numpy(s), torch.from_numpy(c), torch.from_numpy(o), self.grouping)
-            results.append(resize_instances(instances, *np.asarray(frame.depth).shape))
-        return results
+        grouped = group_batch(*self.heads(inputs), self.grouping)
+        return [resize_instances(instances, *np.asarray(frame.depth).shape)
+                for frame, instances in zip(frames, grouped, strict=True)]

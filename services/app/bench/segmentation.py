@@ -31,11 +31,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from common.paths import datasets_dir
 from common.rpc_messages import SegmentFrame, SegmentReply, SegmentRequest
+from services.fusion.segmentation import resized_frame
 from services.segmentation.instances import Instances
 from services.segmentation.presets import PRESETS
 from services.segmentation.worker import SegmentationConfig, SegmentationWorker
@@ -68,15 +68,6 @@ def rendered_frames(count: int) -> list[SegmentFrame]:
             frames.append(SegmentFrame(K=frame.K, T_world_cam=frame.T_world_cam, color=frame.color, depth=frame.depth,
                                        depth_scale=frame.depth_scale))
     return frames
-
-
-def resized(frame: SegmentFrame, width: int, height: int) -> SegmentFrame:
-    """The frame at width x height (nearest neighbour), its intrinsics scaled."""
-    scale = np.diag([width / frame.color.shape[1], height / frame.color.shape[0], 1.0])
-    return SegmentFrame(K=scale @ frame.K, T_world_cam=frame.T_world_cam,
-                        color=cv2.resize(frame.color, (width, height), interpolation=cv2.INTER_NEAREST),
-                        depth=cv2.resize(frame.depth, (width, height), interpolation=cv2.INTER_NEAREST),
-                        depth_scale=frame.depth_scale)
 
 
 def frames_per_s(worker: SegmentationWorker, preset: str, frames: list[SegmentFrame], count: int) -> float:
@@ -219,7 +210,7 @@ def run(quick: bool = False, held_out: Path | str | None = None) -> dict[str, fl
     worker = SegmentationWorker(config)
     count = 10 if quick else TIMED_FRAMES
     camera = rendered_frames(RENDERED_FRAMES)
-    small = [resized(frame, 160, 120) for frame in camera]
+    small = [resized_frame(frame, 160) for frame in camera]
     figures: dict[str, float | int | str] = {"torch_threads": config.torch_threads, "timed_frames": count}
     learned = PRESETS["learned"].available(config)
     if not learned:

@@ -21,7 +21,7 @@ import torch
 from common.paths import datasets_dir, train_dir
 from common.training_runs import CHECKPOINT_FILE, TrainingReporter
 from services.perception.training_run import OptimiserConfig, ResumableRun, clipped_step, warmup_cosine_rate
-from services.segmentation.grouping import GroupingConfig, group_instances
+from services.segmentation.grouping import GroupingConfig, group_batch
 from services.segmentation.instances import Instances
 from services.segmentation.learned import SHIPPED_WEIGHTS, NetworkHeads, save_weights
 from services.segmentation.net import SegmentationNet, SegmentationNetConfig, network_input
@@ -102,9 +102,7 @@ def evaluate_network(network: SegmentationNet, frames: Frames, grouping: Groupin
             cache.clear()
             indices = range(index, min(index + batch_size, len(frames)))
             inputs = np.stack([network_input(frames.color[i], frames.depth_m[i]) for i in indices])
-            semantic, centre, offsets = heads(inputs)
-            for i, s, c, o in zip(indices, semantic, centre, offsets, strict=True):
-                cache[i] = group_instances(torch.from_numpy(s), torch.from_numpy(c), torch.from_numpy(o), grouping)
+            cache.update(zip(indices, group_batch(*heads(inputs), grouping), strict=True))
         return cache[index]
 
     try:
