@@ -118,3 +118,17 @@ def camera_pose(position: np.ndarray, yaw: float, pitch: float) -> np.ndarray:
     right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
     down = np.cross(forward, right)
     return make_pose(np.stack([right, down, forward], axis=1), np.asarray(position, dtype=np.float64))
+
+
+def camera_heading(T_world_cam: np.ndarray) -> tuple[float, float]:
+    """(yaw, pitch) of an OpenCV camera's optical axis: the inverse of :func:`camera_pose`'s angles.
+
+    Yaw is the axis's heading about world +z, pitch how far it tilts down (positive looks toward
+    the floor); a camera looking straight down keeps the heading of its image's up direction.
+    """
+    forward = np.asarray(T_world_cam, dtype=np.float64)[:3, 2]
+    pitch = float(np.arcsin(np.clip(-forward[2], -1.0, 1.0)))
+    if np.hypot(forward[0], forward[1]) < 1e-9:
+        up = -np.asarray(T_world_cam, dtype=np.float64)[:3, 1]
+        return float(np.arctan2(up[1], up[0])), pitch
+    return float(np.arctan2(forward[1], forward[0])), pitch

@@ -165,6 +165,9 @@ class NavGoal(Message):
 class NavStatus(Message):
     """Progress of the base toward a goal."""
 
+    VERSION: ClassVar[int] = 2
+    """v2 added ``last_view``."""
+
     iteration: int = bounded(0, 0, MAX_COUNTER)
     """The goal this reports on."""
     state: str = one_of("moving", "reached", "failed")
@@ -175,6 +178,8 @@ class NavStatus(Message):
     """Cumulative odometry of the scan now."""
     detail: str = ""
     """Human-readable reason when failed."""
+    last_view: bool = False
+    """The camera has nothing more to show after this view (a recording's end): the scan ends with it."""
 
 
 # ---------------------------------------------------------------- scene state

@@ -1,9 +1,10 @@
 """The robot's body behind one interface: a camera plus a base (docs/architecture.md).
 
-The capture service talks only to :class:`CaptureBackend`; backends are registered by name in
-:data:`BACKENDS` and picked by config, so a ``realsense`` or ``replay`` backend slots in without
-touching the service. A backend captures frames as a robot publishes them (never ground truth)
-and executes planar moves, reporting honestly whether it got there.
+The capture service talks only to :class:`CaptureBackend`, which :func:`build_backend` makes from
+the config's camera (:data:`CAMERAS`: ``sim``, ``realsense``, ``file``) and base (:data:`BASES`:
+``sim``, ``none``), picked independently: the simulator is both at once (:class:`SimBackend`);
+any other pair is a ``services.capture.rig.Rig``. A backend captures frames as a robot publishes
+them (never ground truth) and executes planar moves, reporting honestly whether it got there.
 """
 
 from __future__ import annotations
@@ -61,14 +62,19 @@ class CaptureBackend(Protocol):
     def odometry(self) -> Odometry:
         """Distance and motion time since the backend started."""
 
+    @property
+    def exhausted(self) -> bool:
+        """The camera has no more frames to give (a recording's end); a live camera never is."""
+
     def capture(self) -> CapturedFrame:
         """One frame from where the camera is now."""
 
     def move(self, waypoints: np.ndarray, final_yaw: float | None, camera_pitch: float | None) -> Move:
         """Follow ``waypoints`` (N, 2), then face ``final_yaw``; stop before any collision."""
 
-    def restore(self, pose: RobotPose, camera_pitch: float) -> None:
-        """Resume at a checkpointed pose (after a restart of the service)."""
+    def restore(self, pose: RobotPose, camera_pitch: float, views: int) -> None:
+        """Resume at a checkpointed pose after a restart of the service, ``views`` views into the
+        scan (a recording skips those it already gave)."""
 
     def stop(self) -> None:
         """Halt the base now (leave the robot safe)."""
@@ -129,6 +135,10 @@ class SimBackend:
     def odometry(self) -> Odometry:
         return self.simulator.odometry
 
+    @property
+    def exhausted(self) -> bool:
+        return False
+
     def capture(self) -> CapturedFrame:
         frame = self.simulator.render()
         if not self.masks:
@@ -142,7 +152,7 @@ class SimBackend:
         result = self.simulator.move(waypoints, final_yaw, camera_pitch)
         return Move(reached=result.reached, pose=result.pose, detail=result.detail)
 
-    def restore(self, pose: RobotPose, camera_pitch: float) -> None:
+    def restore(self, pose: RobotPose, camera_pitch: float, views: int) -> None:
         self.simulator.set_robot_pose(pose)
         self.simulator.move(np.zeros((0, 2)), None, camera_pitch)
 
@@ -153,5 +163,36 @@ class SimBackend:
         self.simulator.close()
 
 
-BACKENDS = {"sim": (SimBackend, SimBackendConfig)}
-"""Backend name -> (class, config dataclass)."""
+CAMERAS = ("sim", "realsense", "file")
+"""Cameras by name: the simulator's, a RealSense D435i (services.capture.realsense), a recording
+(services.capture.file_camera)."""
+BASES = ("sim", "none")
+"""Bases by name: the simulator's, or none (a hand-held camera, services.capture.rig.HandHeld)."""
+
+
+def build_backend(camera: str, base: str, config) -> CaptureBackend:
+    """The backend of ``camera`` on ``base``, configured from the capture config's sections."""
+    if camera not in CAMERAS:
+        raise ValueError(f"capture.camera: expected one of {', '.join(CAMERAS)}, got {camera!r}")
+    if base not in BASES:
+        raise ValueError(f"capture.base: expected one of {', '.join(BASES)}, got {base!r}")
+    if "sim" in (camera, base):
+        if (camera, base) != ("sim", "sim"):
+            raise ValueError(f"capture: camera {camera!r} on base {base!r}: the simulator is camera and base "
+                             "at once (camera sim needs base sim, and base sim camera sim)")
+        return SimBackend(config.sim)
+    from services.capture.rig import CameraMount, HandHeld, Rig
+
+    if camera == "realsense":
+        from services.capture.realsense import RealSenseCamera
+
+        device = RealSenseCamera(config.realsense)
+    else:
+        from services.capture.file_camera import FileCamera
+
+        device = FileCamera(config.file)
+    try:
+        return Rig(device, HandHeld(), CameraMount.load(config.mount) if config.mount else None)
+    except BaseException:
+        device.close()
+        raise

@@ -31,6 +31,7 @@ from services.planner.methods import method_named
 from services.planner.navigation import NavigationConfig, Navigator, blocking_point
 from services.planner.nbv import relation_aware_nbv
 from services.planner.recomposer import ExpertPool, Recomposer, RecomposerConfig
+from services.planner.recorded import recorded_next_view
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +39,7 @@ STRATEGIES: dict[str, Callable[[PlanningInput, NBVConfig], Decision]] = {
     "relation": relation_aware_nbv,
     "frontier": frontier_nbv,
     "coverage": coverage_nbv,
+    "recording": recorded_next_view,
 }
 """Method.nbv -> next-best-view strategy."""
 
@@ -109,6 +111,8 @@ class ScanLoop:
         """Where the base met an obstacle it had not been told of (navigation.blocking_point)."""
         self.goals: dict[int, NavGoal] = {}
         self.last_iteration = -1
+        self.last_view: int | None = None
+        """The iteration capture said was its camera's last (a recording's end)."""
         self.done: ScanDone | None = None
 
     def initial_goal(self) -> NavGoal:
@@ -120,7 +124,9 @@ class ScanLoop:
 
     def on_status(self, status: NavStatus) -> None:
         """Remember targets the base could not reach, so they are not chosen again, and the spot
-        that blocked it, so no path runs through it again."""
+        that blocked it, so no path runs through it again; and the camera's last view, if it has one."""
+        if status.last_view and status.state != "moving":
+            self.last_view = status.iteration
         goal = self.goals.get(status.iteration)
         if status.state == "failed" and goal is not None and len(goal.path):
             self.failed_targets.append(np.array([goal.target.x, goal.target.y]))
@@ -157,7 +163,9 @@ class ScanLoop:
 
     def _next(self, state: SceneState, decision: Decision) -> tuple[NavGoal | None, ScanDone | None]:
         views = state.iteration + 1
-        if decision.goal is None:
+        if self.last_view is not None and state.iteration >= self.last_view:
+            self.done = ScanDone(iterations=views, reason="the recording ended")
+        elif decision.goal is None:
             self.done = ScanDone(iterations=views, reason=decision.done_reason)
         elif views >= self.config.max_views:
             self.done = ScanDone(iterations=views, reason="view budget spent")

@@ -16,8 +16,8 @@ class Method:
     """One method: NBV strategy, expert presets and interest-point switches."""
 
     nbv: str = "relation"
-    """Next-best-view strategy: "relation" (paper §5), "frontier" (explore_lite-style) or
-    "coverage" (AsyncScan-style)."""
+    """Next-best-view strategy: "relation" (paper §5), "frontier" (explore_lite-style),
+    "coverage" (AsyncScan-style) or "recording" (none: a recording's views in order, scan-file)."""
     pose_preset: str = ""
     """Preset of pose requests."""
     relate_preset: str = ""
@@ -53,6 +53,7 @@ METHODS: dict[str, Method] = {
     "no-object-points": replace(OURS, object_points=False),
     "no-relation-points": replace(OURS, relation_points=False),
     "explicit-relations": replace(OURS, explicit_relations=True),
+    "recording": replace(OURS, nbv="recording", object_points=False, relation_points=False),
 }
 """Method name (``--method``) -> preset."""
 

@@ -71,6 +71,19 @@ def test_the_view_budget_ends_the_scan(tiny_catalog):
     assert loop.on_state(_half_known_state(2)) is None
 
 
+def test_a_recording_is_scanned_in_place_until_its_last_view(tiny_catalog):
+    loop = _loop(tiny_catalog, method="recording")
+    here = RobotPose(0.6, 0.6, 0.3)
+    step = loop.on_state(_half_known_state(0, robot=here))
+    assert step.goal.iteration == 1 and step.goal.path.shape == (0, 2) and step.goal.reason == "recording"
+    assert step.goal.target == here and [o.id for o in step.recomposition.objects] == [1]
+    loop.on_status(NavStatus(iteration=1, state="moving", last_view=True))  # only a final status counts
+    assert loop.on_state(_half_known_state(1, robot=here)).goal.iteration == 2
+    loop.on_status(NavStatus(iteration=2, state="reached", last_view=True))
+    last = loop.on_state(_half_known_state(2, robot=here))
+    assert last.goal is None and last.done.reason == "the recording ended" and last.done.iterations == 3
+
+
 def test_a_failed_move_is_not_repeated(tiny_catalog):
     loop = _loop(tiny_catalog)
     first = loop.on_state(_half_known_state(0)).goal
