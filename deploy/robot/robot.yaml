@@ -7,3 +7,12 @@ scan: scan0
 transport:
   mode: client
   connect: []   # the router's endpoint comes from the process's zenoh config
+services:
+  capture:
+    # The camera and the base, picked independently (docs/recordings.md): camera sim | realsense |
+    # file, base sim | none. A real camera on a base also needs the mount calibration, e.g.
+    #   camera: realsense
+    #   mount: deploy/robot/camera_mount.yaml
+    #   realsense: {serial: "123456789012"}
+    camera: sim
+    base: sim

@@ -63,11 +63,12 @@ class DemoConfig:
     """Extra per-service config, merged over what the runner sets."""
 
 
-def _merge(base: dict, extra: dict) -> dict:
-    merged = dict(base)
+def merged(base: dict, extra: dict) -> dict:
+    """``base`` with ``extra`` merged over it, nested mappings key by key."""
+    result = dict(base)
     for key, value in extra.items():
-        merged[key] = _merge(merged.get(key, {}), value) if isinstance(value, dict) else value
-    return merged
+        result[key] = merged(result.get(key, {}), value) if isinstance(value, dict) else value
+    return result
 
 
 def prepare_room(config: DemoConfig, out: Path):
@@ -86,8 +87,9 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
     """The deployment config every service of this scan reads."""
     from services.planner.methods import METHODS
 
-    if config.method not in METHODS:
-        raise ValueError(f"unknown method {config.method!r}; known: {', '.join(METHODS)}")
+    if config.method not in METHODS or config.method == "recording":
+        known = ", ".join(m for m in METHODS if m != "recording")
+        raise ValueError(f"unknown method {config.method!r}; known: {known} (recording is scan-file's)")
     method = METHODS[config.method]
     scan = f"{config.method}-{config.seed}-{int(time.time() * 1000)}"
     oracle = config.segmentation == ORACLE
@@ -101,17 +103,19 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
         "planner": {"method": config.method, "max_views": config.max_views, "catalog": str(catalog_root)},
         "recorder": {"out_dir": str(out), "catalog": str(catalog_root)},
     }
-    return DeploymentConfig(robot="robot0", scan=scan, services=_merge(services, config.services),
+    return DeploymentConfig(robot="robot0", scan=scan, services=merged(services, config.services),
                             transport=TransportConfig())
 
 
-def _service_specs(config: DemoConfig) -> list[ServiceSpec]:
+def service_specs(segmentation: str, workers: dict[str, int]) -> list[ServiceSpec]:
+    """The processes of a scan's stack: every service of STACK, ``workers[name]`` of each expert pool
+    (no segmentation expert when the frames carry the oracle's masks)."""
     specs = []
     for name in STACK:
-        if name == "segmentation" and config.segmentation == ORACLE:
+        if name == "segmentation" and segmentation == ORACLE:
             continue  # the frames carry the simulator's masks
-        count = config.workers.get(name, 1)
-        specs.extend(ServiceSpec(name, instance=f"w{i}") if name in config.workers else ServiceSpec(name)
+        count = workers.get(name, 1)
+        specs.extend(ServiceSpec(name, instance=f"w{i}") if name in workers else ServiceSpec(name)
                      for i in range(count))
     return specs
 
@@ -143,24 +147,25 @@ def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: f
             "peak_rss_mb": {k: v / 2**20 for k, v in sorted(progress.peak_rss_bytes.items())}}
 
 
-def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None) -> dict[str, Any]:
-    """Run one scan end to end; returns the report (also written to ``out/report.json``)."""
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    catalog, spec, spec_path = prepare_room(config, out)
-    deployment = deployment_for(config, catalog.root, spec_path, out)
-    started = time.monotonic()
+def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path, *, listen: str | None,
+              timeout_s: float, on_progress: Callable[[ScanProgress], None] | None = None) -> ScanProgress:
+    """Run one scan's stack until ScanDone and the recorder's outputs; its progress as watched.
+
+    Every service is its own process, restarted if it dies (at most three times); the scan fails
+    with a StackError when one dies for good, the scan outlives ``timeout_s``, or the recorder
+    writes nothing. Everything is stopped on the way out, whatever happened.
+    """
     since = time.time()
+    started = time.monotonic()
     monitors: list[ScanMonitor] = []
-    stack = Stack(deployment, _service_specs(config), listen=[config.listen] if config.listen else None,
-                  restart=True, log_dir=out / "logs",
+    stack = Stack(deployment, specs, listen=[listen] if listen else None, restart=True, log_dir=out / "logs",
                   on_router=lambda router: monitors.append(
                       ScanMonitor(router.endpoint, deployment.robot, deployment.scan)))
     try:
         stack.start()
         monitor = monitors[0]
         monitor.set_pids(stack.pids())
-        deadline = started + config.timeout_s
+        deadline = started + timeout_s
         while not monitor.poll(0.2):
             monitor.set_pids(stack.pids())
             if on_progress:
@@ -169,7 +174,7 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
                 raise StackError(f"{', '.join(stack.failures)} died during the scan\n"
                                  + "\n".join(stack.log_tail(f) for f in stack.failures))
             if time.monotonic() > deadline:
-                raise StackError(f"the scan did not finish within {config.timeout_s:.0f} s")
+                raise StackError(f"the scan did not finish within {timeout_s:.0f} s")
         if on_progress:
             on_progress(monitor.progress)
         _wait_for_outputs(out, since, stack)
@@ -177,9 +182,21 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
         for monitor in monitors:
             monitor.close()
         stack.close()
+    return monitor.progress
+
+
+def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None) -> dict[str, Any]:
+    """Run one scan end to end; returns the report (also written to ``out/report.json``)."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    catalog, spec, spec_path = prepare_room(config, out)
+    deployment = deployment_for(config, catalog.root, spec_path, out)
+    started = time.monotonic()
+    progress = run_stack(deployment, service_specs(config.segmentation, config.workers), out, listen=config.listen, timeout_s=config.timeout_s,
+                         on_progress=on_progress)
     wall_s = time.monotonic() - started
     report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
               "segmentation": config.segmentation,
-              **score(spec, catalog, out, monitor.progress, wall_s)}
+              **score(spec, catalog, out, progress, wall_s)}
     (out / "report.json").write_text(json.dumps(report, indent=1))
     return report

@@ -28,33 +28,12 @@ from pathlib import Path
 import numpy as np
 import pyrealsense2 as rs
 
+from services.capture.realsense_config import RealSenseConfig
 from services.capture.recordings import RecordedFrame, RecordingError
 
 
 class RealSenseError(RuntimeError):
     """The RealSense camera cannot be opened, or stopped delivering frames."""
-
-
-@dataclass
-class RealSenseConfig:
-    """The RealSense camera (``capture.camera: realsense``): a live D435i or a recording of one."""
-
-    serial: str = ""
-    """Serial number of the device to open; "": the only one connected."""
-    width: int = 640
-    """Colour and depth width, pixels."""
-    height: int = 480
-    """Colour and depth height, pixels."""
-    fps: int = 30
-    """Colour and depth frame rate, frames per second."""
-    imu: bool = False
-    """Also stream the D435i's accelerometer and gyroscope (:meth:`RealSenseCamera.motion`)."""
-    playback: str = ""
-    """A RealSense recording (.bag/.db3) to play instead of a live device; "": the live device."""
-    real_time: bool = True
-    """Play the recording at its recorded pace; False: as fast as frames are taken."""
-    timeout_s: float = 5.0
-    """Longest wait for a frame, seconds, before it is an error (live) or the recording's end."""
 
 
 COLOR_CHANNELS = {rs.format.rgb8: [0, 1, 2], rs.format.bgr8: [2, 1, 0], rs.format.rgba8: [0, 1, 2],

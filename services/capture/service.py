@@ -19,20 +19,28 @@ import numpy as np
 
 from common import keys
 from common.atomic import write_atomic
-from common.config import from_dict, service_config
+from common.config import service_config
 from common.logs import event
 from common.messages import NavGoal, NavStatus, Odometry, RGBDFrame, RobotPose, ViewDone
 from common.paths import state_dir
 from common.runtime import Service
-from services.capture.backends import BACKENDS, CaptureBackend, CapturedFrame, SimBackendConfig
+from services.capture.backends import CaptureBackend, CapturedFrame, SimBackendConfig, build_backend
+from services.capture.file_camera import FileCameraConfig
+from services.capture.realsense_config import RealSenseConfig
 
 
 @dataclass
 class CaptureConfig:
     """The capture service."""
 
-    backend: str = "sim"
-    """Which body drives the camera: a key of services.capture.backends.BACKENDS."""
+    camera: str = "sim"
+    """The camera: sim, realsense (a D435i, live or a recording played as if live) or file (a
+    recording's views, with their poses: recompose scan-file)."""
+    base: str = "sim"
+    """What carries it: sim, or none (hand-held: the camera's own pose is the base's)."""
+    mount: str = ""
+    """Calibration file of the camera's mount on the base (T_base_cam; services.capture.rig.CameraMount);
+    needed when the frames carry no pose of their own."""
     frames_per_view: int = 1
     """Frames captured at each goal."""
     frames_while_moving_m: float = 0.0
@@ -40,7 +48,11 @@ class CaptureConfig:
     checkpoint_dir: str | None = None
     """Where pose/odometry are checkpointed (None: $RECOMPOSE_CACHE/state or ~/.cache/recompose/state)."""
     sim: SimBackendConfig = field(default_factory=SimBackendConfig)
-    """Configuration of the sim backend."""
+    """The simulated robot (camera and base sim)."""
+    realsense: RealSenseConfig = field(default_factory=RealSenseConfig)
+    """The RealSense camera (camera realsense)."""
+    file: FileCameraConfig = field(default_factory=FileCameraConfig)
+    """The recording played as the camera (camera file)."""
 
 
 def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> list[np.ndarray]:
@@ -69,13 +81,9 @@ class CaptureService(Service):
 
     def configure(self) -> None:
         self.config = service_config(self.deployment, "capture", CaptureConfig)
-        if self.config.backend not in BACKENDS:
-            raise ValueError(f"capture.backend: expected one of {sorted(BACKENDS)}, got {self.config.backend!r}")
         if self.config.frames_per_view < 1:
             raise ValueError("capture.frames_per_view must be >= 1")
-        backend_class, backend_config = BACKENDS[self.config.backend]
-        section = getattr(self.config, self.config.backend)
-        self.backend: CaptureBackend = backend_class(from_dict(backend_config, asdict(section)))
+        self.backend: CaptureBackend = build_backend(self.config.camera, self.config.base, self.config)
         self.checkpoint = state_dir(self.config.checkpoint_dir) / self.robot / self.scan / "capture.json"
         self.last_iteration = -1
         self.odometry_base = Odometry()
@@ -102,7 +110,7 @@ class CaptureService(Service):
                   error=f"{type(exc).__name__}: {exc}")
             return
         self.last_iteration, self.odometry_base = iteration, odometry
-        self.backend.restore(pose, pitch)
+        self.backend.restore(pose, pitch, views=iteration + 1)
         event(self.log, logging.INFO, "restored", iteration=self.last_iteration, **saved["pose"])
 
     def _save(self) -> None:
@@ -124,7 +132,8 @@ class CaptureService(Service):
 
     def _status(self, goal: NavGoal, state: str, detail: str = "") -> None:
         self.status.put(NavStatus(iteration=goal.iteration, state=state, pose=self.backend.pose,
-                                  odometry=self.odometry(), detail=detail))
+                                  odometry=self.odometry(), detail=detail,
+                                  last_view=state != "moving" and self.backend.exhausted))
 
     def on_goal(self, goal: NavGoal) -> None:
         """Execute one goal: move, capture, report, ViewDone.
@@ -155,6 +164,8 @@ class CaptureService(Service):
                 if not last:
                     seqs.append(self._publish_frame(self.backend.capture()))
         for _ in range(self.config.frames_per_view):
+            if seqs and self.backend.exhausted:
+                break  # a recording's end: the view has what was left
             seqs.append(self._publish_frame(self.backend.capture()))
         self._status(goal, "reached" if reached else "failed", detail)
         if not reached:

@@ -18,6 +18,7 @@ BENCHES: dict[str, str] = {
     "fusion": "services.app.bench.fusion",
     "retrieval": "services.app.bench.retrieval",
     "segmentation": "services.app.bench.segmentation",
+    "robot": "services.app.bench.robot",
 }
 """Benchmark name -> module path."""
 

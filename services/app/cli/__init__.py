@@ -20,6 +20,7 @@ from services.app.cli import (
     evaluate,
     healthcheck,
     prepare,
+    recordings,
     scene,
     score,
     segmentation,
@@ -43,10 +44,12 @@ dataset.register(app)
 train.register(app)
 certs.register(app)
 segmentation.register(app)
+recordings.register(app)
 
 COMMAND_EXTRAS: dict[str, str] = {"demo": "all", "eval": "all", "bench": "all", "train": "train",
                                   "dataset": "sim", "scene": "sim", "catalog": "mesh", "prepare": "sim",
-                                  "score": "sim", "segmentation": "workstation"}
+                                  "score": "sim", "segmentation": "workstation",
+                                  "scan-file": "all", "sim": "all"}
 """The extra each command (or command group) needs; ``run`` checks its service's, ``router`` none."""
 
 

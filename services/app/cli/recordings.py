@@ -1,0 +1,100 @@
+"""``recompose scan-file`` and ``recompose sim record``: recorded sessions in, CAD scenes out (docs/recordings.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+sim_app = typer.Typer(no_args_is_help=True, help="The simulator as a sensor: recordings of simulated scans.")
+
+FIGURES = ("CA", "PA", "PE", "GE", "n_gt", "n_pred", "views", "wall_s")
+"""The report's figures printed on the last line."""
+
+
+def _summary(report: dict) -> str:
+    return "  ".join(f"{k} {report[k]:.3g}" if isinstance(report[k], float) else f"{k} {report[k]}"
+                     for k in FIGURES if report.get(k) is not None)
+
+
+def scan_file(recording: Annotated[Path, typer.Argument(help="RealSense .bag/.db3, ScanNet .sens, or a session's "
+                                                             "recording.mcap.", exists=True, dir_okay=False)],
+              out: Annotated[Path, typer.Option(help="Output directory.")] = Path("out/scan-file"),
+              odometry: Annotated[Path | None, typer.Option(help="TUM trajectory of the camera (t tx ty tz qx qy qz "
+                                                                 "qw); a RealSense recording needs one.",
+                                                            exists=True, dir_okay=False)] = None,
+              scene: Annotated[Path | None, typer.Option(help="SceneSpec of the recorded room: score against it "
+                                                              "into report.json.", exists=True, dir_okay=False)] = None,
+              catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
+              segmentation: Annotated[str, typer.Option(help="Segmentation preset: learned or classical.")] = "learned",
+              view_translation_m: Annotated[float, typer.Option(min=0.0, help="A new view once the camera moved "
+                                                                              "this far...")] = 0.3,
+              view_rotation_deg: Annotated[float, typer.Option(min=0.0, help="... or turned this much.")] = 20.0,
+              max_views: Annotated[int, typer.Option(min=1, help="Stop after this many views.")] = 1000,
+              timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 3600.0) -> None:
+    """Recompose a recorded room offline: recomposition.json, scene.glb, topdown.png (and report.json)."""
+    from rich.console import Console
+    from rich.live import Live
+
+    from services.app.launcher import Interrupted, StackError, raise_on_termination
+    from services.app.scan_file import ScanFileConfig, run_scan_file
+    from services.capture.file_camera import FileCameraConfig
+    from services.capture.recordings import RecordingError
+
+    console = Console(stderr=True)
+    config = ScanFileConfig(recording=recording, out=out, odometry=odometry, scene=scene, catalog=catalog,
+                            segmentation=segmentation, max_views=max_views, timeout_s=timeout_s,
+                            camera=FileCameraConfig(view_translation_m=view_translation_m,
+                                                    view_rotation_deg=view_rotation_deg))
+    raise_on_termination()
+    try:
+        with Live(console=console, refresh_per_second=4, transient=False) as live:
+            report = run_scan_file(config, on_progress=lambda p: live.update(p.line()))
+    except Interrupted as exc:
+        console.print(f"[red]scan-file stopped:[/red] {exc}; every service was stopped")
+        raise typer.Exit(128 + exc.signum) from exc
+    except (RecordingError, StackError, ValueError) as exc:
+        console.print(f"[red]scan-file failed:[/red] {exc}")
+        raise typer.Exit(1) from exc
+    console.print(_summary(report))
+    console.print(f"outputs in {out}/: recomposition.json scene.glb topdown.png recording.mcap report.json")
+    typer.echo(json.dumps({k: report[k] for k in FIGURES if k in report}))
+
+
+@sim_app.command("record")
+def record(out: Annotated[Path, typer.Option(help="The RealSense recording to write (*.db3).")],
+           seed: Annotated[int | None, typer.Option(help="Room seed (a generated test-split room).")] = None,
+           scene: Annotated[Path | None, typer.Option(help="Scan this SceneSpec instead.", exists=True,
+                                                      dir_okay=False)] = None,
+           odometry_out: Annotated[Path | None, typer.Option(help="The TUM odometry sidecar (default: OUT with "
+                                                                  "suffix .tum).")] = None,
+           max_views: Annotated[int, typer.Option(min=1, help="View budget of the scan.")] = 40,
+           renderer: Annotated[str, typer.Option(help="pybullet (lit RGB) or raycast (faster).")] = "pybullet",
+           catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
+           timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
+    """Scan a simulated room (an `ours` demo) and write its views as a RealSense recording + odometry."""
+    from services.app.launcher import StackError, raise_on_termination
+    from services.app.scan import DemoConfig
+    from services.app.sim_record import record_session
+
+    if (seed is None) == (scene is None):
+        raise typer.BadParameter("give exactly one of --seed and --scene")
+    demo_out = out.with_name(out.stem + "-demo")
+    demo = DemoConfig(out=demo_out, seed=seed or 0, scene=scene, max_views=max_views, renderer=renderer,
+                      catalog=catalog, timeout_s=timeout_s)
+    raise_on_termination()
+    try:
+        result = record_session(demo, out, odometry_out)
+    except (StackError, ValueError) as exc:
+        typer.echo(f"sim record failed: {exc}", err=True)
+        raise typer.Exit(1) from exc
+    typer.echo(f"{result.frames} views -> {result.recording} (odometry {result.odometry}); "
+               f"the demo scan's outputs and report.json in {demo_out}/")
+    typer.echo(json.dumps({k: result.demo[k] for k in FIGURES if k in result.demo}))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("scan-file")(scan_file)
+    app.add_typer(sim_app, name="sim")
