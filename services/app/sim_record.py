@@ -9,12 +9,14 @@ without hardware: ``recompose scan-file session.db3 --odometry session.tum``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from services.app.monitor import ScanProgress
 from services.app.scan import DemoConfig, run_demo
 from services.capture.recordings.session import SessionRecording
 from services.capture.recordings.trajectory import write_tum
@@ -39,8 +41,10 @@ def odometry_path(recording: Path) -> Path:
     return Path(recording).with_suffix(".tum")
 
 
-def record_session(demo: DemoConfig, recording: Path, odometry: Path | None = None, progress=None) -> Recorded:
-    """Scan the room with ``demo`` (its outputs in ``demo.out``), then write its frames to ``recording``."""
+def record_session(demo: DemoConfig, recording: Path, odometry: Path | None = None,
+                   progress: Callable[[ScanProgress], None] | None = None) -> Recorded:
+    """Scan the room with ``demo`` (its outputs in ``demo.out``; ``progress`` sees the scan), then
+    write its frames to ``recording`` and their poses to ``odometry`` (default: beside it, .tum)."""
     from services.capture.realsense import write_realsense_recording
 
     recording = Path(recording)

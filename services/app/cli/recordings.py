@@ -75,7 +75,10 @@ def record(out: Annotated[Path, typer.Option(help="The RealSense recording to wr
            catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
            timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a simulated room (an `ours` demo) and write its views as a RealSense recording + odometry."""
-    from services.app.launcher import StackError, raise_on_termination
+    from rich.console import Console
+    from rich.live import Live
+
+    from services.app.launcher import Interrupted, StackError, raise_on_termination
     from services.app.scan import DemoConfig
     from services.app.sim_record import record_session
 
@@ -84,11 +87,16 @@ def record(out: Annotated[Path, typer.Option(help="The RealSense recording to wr
     demo_out = out.with_name(out.stem + "-demo")
     demo = DemoConfig(out=demo_out, seed=seed or 0, scene=scene, max_views=max_views, renderer=renderer,
                       catalog=catalog, timeout_s=timeout_s)
+    console = Console(stderr=True)
     raise_on_termination()
     try:
-        result = record_session(demo, out, odometry_out)
+        with Live(console=console, refresh_per_second=4, transient=False) as live:
+            result = record_session(demo, out, odometry_out, progress=lambda p: live.update(p.line()))
+    except Interrupted as exc:
+        console.print(f"[red]sim record stopped:[/red] {exc}; every service was stopped")
+        raise typer.Exit(128 + exc.signum) from exc
     except (StackError, ValueError) as exc:
-        typer.echo(f"sim record failed: {exc}", err=True)
+        console.print(f"[red]sim record failed:[/red] {exc}")
         raise typer.Exit(1) from exc
     typer.echo(f"{result.frames} views -> {result.recording} (odometry {result.odometry}); "
                f"the demo scan's outputs and report.json in {demo_out}/")

@@ -7,11 +7,14 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from services.app.scan import DemoConfig
 from services.app.scan_file import ScanFileConfig, run_scan_file
 from services.app.sim_record import record_session
+from services.capture.realsense import RealSensePlayback
+from services.capture.recordings.session import SessionRecording
 
 
 @pytest.mark.slow
@@ -22,6 +25,14 @@ def test_scan_file_of_a_recorded_scan_matches_the_demo(tiny_catalog, tmp_path):
                       timeout_s=600)
     recorded = record_session(demo, tmp_path / "session.db3")
     assert recorded.frames == recorded.demo["views"] and recorded.odometry == tmp_path / "session.tum"
+    scanned = list(SessionRecording(tmp_path / "demo" / "recording.mcap").frames())
+    played = list(RealSensePlayback(recorded.recording).frames())  # pyrealsense2's own playback
+    assert len(played) == len(scanned) == recorded.frames
+    for frame, back in zip(scanned, played, strict=True):
+        np.testing.assert_array_equal(back.color, frame.color)
+        assert np.abs(back.depth.astype(int) - frame.depth).max() <= 1
+        np.testing.assert_allclose(back.K, frame.K, rtol=1e-6)
+        assert back.depth_scale == frame.depth_scale
     report = run_scan_file(ScanFileConfig(recording=recorded.recording, odometry=recorded.odometry,
                                           scene=tmp_path / "demo" / "scene_spec.json", out=tmp_path / "file",
                                           catalog=tiny_catalog.root, timeout_s=600))
