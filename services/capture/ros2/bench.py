@@ -71,8 +71,14 @@ class Watch:
         with self._lock:
             return self.samples[-1][1] if self.samples else None
 
-    def close(self) -> None:
-        self._subscriber.undeclare()
+    def first(self, timeout_s: float) -> object:
+        """The latest sample, once there is one (TimeoutError after ``timeout_s`` without)."""
+        deadline = time.monotonic() + timeout_s
+        while (latest := self.latest()) is None:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"nothing on {self._subscriber.key_expr} in {timeout_s} s")
+            time.sleep(0.01)
+        return latest
 
 
 def drive(endpoint: str, namespace: str, waypoints: list[list[float]]) -> None:
@@ -87,7 +93,7 @@ def drive(endpoint: str, namespace: str, waypoints: list[list[float]]) -> None:
 
 def watchdog_stop_s(endpoint: str, namespace: str, truth: Watch, timeout_s: float = 15.0) -> float:
     """Seconds from SIGKILL of a controller in mid-move to the fake base's first zero-velocity odometry."""
-    start_pose = truth.latest().pose
+    start_pose = truth.first(10.0).pose
     far = [[start_pose.x + 20 * math.cos(start_pose.yaw), start_pose.y + 20 * math.sin(start_pose.yaw)]]
     child = mp.get_context("spawn").Process(target=drive, args=(endpoint, namespace, far), daemon=True)
     child.start()
