@@ -26,6 +26,7 @@ refused before parsing, and sizes, encodings and numbers are checked after. Anyt
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,7 +81,7 @@ def ros_key(namespace: str, topic: str) -> str:
     if not parts or not topic.strip("/"):
         raise ValueError(f"ros topic: expected a name, got namespace {namespace!r} topic {topic!r}")
     for part in parts:
-        if any(char in part for char in "*$?#") or not part.replace("_", "a").isalnum() or part[0].isdigit():
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", part):
             raise ValueError(f"ros topic {topic!r} in namespace {namespace!r}: {part!r} is not a ROS name token "
                              "(letters, digits and _ , not starting with a digit)")
     return "/".join(parts)
@@ -298,11 +299,10 @@ def encode_image(pixels: np.ndarray, encoding: str, stamp_s: float, frame_id: st
         expected_dtype, expected_ndim = _DEPTH_DTYPES[encoding], 2
     else:
         raise ValueError(f"image encoding: expected one of {sorted([*_CHANNELS, *_DEPTH_DTYPES])}, got {encoding!r}")
-    if pixels.ndim != expected_ndim or pixels.dtype.newbyteorder("<") != expected_dtype.newbyteorder("<") \
-            or (expected_ndim == 3 and pixels.shape[2] != 3):
+    if pixels.ndim != expected_ndim or pixels.dtype != expected_dtype or (expected_ndim == 3 and pixels.shape[2] != 3):
         raise ValueError(f"image {encoding}: expected {expected_ndim}-d {expected_dtype} pixels, got "
                          f"{pixels.shape} {pixels.dtype}")
-    data = pixels.astype(expected_dtype, copy=False).view(np.uint8).reshape(-1)
+    data = pixels.view(np.uint8).reshape(-1)
     height, width = pixels.shape[:2]
     return _encode(_new(IMAGE, header=_header(stamp_s, frame_id), height=height, width=width, encoding=encoding,
                         is_bigendian=0, step=width * (pixels.itemsize * (3 if expected_ndim == 3 else 1)),

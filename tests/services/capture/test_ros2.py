@@ -179,6 +179,10 @@ def test_images_decode_with_row_padding_byte_order_and_encodings():
     ours = TYPESTORE.deserialize_cdr(encode_image(rgb, "rgb8", 1.0, "cam"), IMAGE)
     assert (ours.height, ours.width, ours.step, ours.encoding) == (2, 3, 9, "rgb8")
     np.testing.assert_array_equal(decode_color(encode_image(rgb, "rgb8", 1.0, "cam")).rgb, rgb)
+    with pytest.raises(ValueError, match="expected 2-d uint16"):
+        encode_image(np.zeros((2, 2)), "16UC1", 1.0, "cam")
+    with pytest.raises(ValueError, match="image encoding"):
+        encode_image(rgb, "yuv422", 1.0, "cam")
 
 
 def test_camera_info_gives_k():
