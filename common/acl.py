@@ -89,8 +89,8 @@ def _per_robot(role: str, publishes: tuple[str, ...] = (), **traffic: tuple[str,
 
 TRAFFIC: dict[str, Grant] = {
     "capture": _per_robot("capture", publishes=_topics(keys.RGBD, keys.VIEW, keys.NAV_STATUS),
-                          subscribes=_topics(keys.NAV_GOAL)),
-    "fusion": _per_robot("fusion", publishes=_topics(keys.FUSION_STATE),
+                          subscribes=_topics(keys.NAV_GOAL, keys.LOCALISATION)),
+    "fusion": _per_robot("fusion", publishes=_topics(keys.FUSION_STATE, keys.LOCALISATION),
                          subscribes=_topics(keys.RGBD, keys.VIEW), serves=_topics(keys.FUSION_STATE),
                          queries=(_rpc("segmentation"),), watches=(_workers_alive("segmentation"),)),
     "planner": _per_robot("planner",

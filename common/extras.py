@@ -14,7 +14,7 @@ from functools import wraps
 from typing import TypeVar
 
 EXTRA_OF_MODULE: dict[str, str] = {
-    "open3d": "robot", "cv2": "robot", "shapely": "robot",
+    "open3d": "robot", "cv2": "robot", "shapely": "robot", "rosbags": "robot",
     "trimesh": "mesh", "manifold3d": "mesh", "rtree": "mesh", "networkx": "mesh", "mapbox_earcut": "mesh",
     "torch": "workstation", "mcap": "workstation", "matplotlib": "workstation", "PIL": "workstation",
     "onnxruntime": "workstation", "onnx": "workstation",

@@ -20,13 +20,14 @@ FUSION_STATE = "fusion/state"
 RECOMPOSITION = "recomposition"
 INTEREST = "planner/interest"
 SCAN_DONE = "scan/done"
-CONTROL_TOPICS = frozenset({NAV_GOAL, NAV_STATUS, VIEW, SCAN_DONE, RECOMPOSITION, INTEREST})
+LOCALISATION = "localisation/correction"
+CONTROL_TOPICS = frozenset({NAV_GOAL, NAV_STATUS, VIEW, SCAN_DONE, RECOMPOSITION, INTEREST, LOCALISATION})
 """The scan loop's control topics: one lost message stalls the scan, so they go reliably and
 ahead of frames (see common.transport.Publisher). The planner's recomposition and interest map
 are among them although large: Zenoh keeps order only within one priority, and the recorder must
 get the last recomposition before the scan-done that follows it."""
 
-TOPICS = (RGBD, VIEW, NAV_GOAL, NAV_STATUS, FUSION_STATE, RECOMPOSITION, INTEREST, SCAN_DONE)
+TOPICS = (RGBD, VIEW, NAV_GOAL, NAV_STATUS, FUSION_STATE, LOCALISATION, RECOMPOSITION, INTEREST, SCAN_DONE)
 """Every per-robot topic."""
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")

@@ -55,6 +55,9 @@ TOPIC_TRAFFIC = (
     Traffic(keys.FUSION_STATE, messages.SceneState, ("fusion",), ("planner",),
             "After view k; congestion control BLOCK, priority DATA_LOW. Also a queryable: a `get` on this key is answered "
             "with the latest SceneState (or an RpcError `unavailable` before the first view)."),
+    Traffic(keys.LOCALISATION, messages.LocalisationCorrection, ("fusion",), ("capture", "monitor"),
+            "After view k, before its SceneState: capture turns the planner's map-frame goals into odometry-frame ones "
+            "with it. Control (as `sensor/view`)."),
     Traffic(keys.RECOMPOSITION, messages.Recomposition, ("planner",), ("monitor",),
             "After scene state k. Control (as `sensor/view`), although large: it must precede the "
             "`scan/done` that follows it."),

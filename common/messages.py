@@ -105,6 +105,9 @@ UNKNOWN, FREE, OBSTACLE = 0, 1, 2
 class RGBDFrame(Message):
     """One aligned colour + depth frame with its camera pose and optional instance mask."""
 
+    VERSION: ClassVar[int] = 2
+    """v2 added ``T_odom_cam``."""
+
     SIZE_FIELDS: ClassVar[dict[str, str]] = {"H": "height", "W": "width"}
 
     K: np.ndarray = array_field("float64", (3, 3), default=np.eye(3))
@@ -114,7 +117,11 @@ class RGBDFrame(Message):
     height: int = bounded(480, 1, 8192)
     """Image height, pixels."""
     T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
-    """Camera pose, OpenCV axes (x right, y down, z forward)."""
+    """Camera pose in the map frame, OpenCV axes (x right, y down, z forward): capture's estimate,
+    the latest localisation correction applied to ``T_odom_cam``; fusion registers the frame to refine it."""
+    T_odom_cam: np.ndarray | None = array_field("float64", (4, 4), optional=True, check="rigid_transform")
+    """Camera pose in the odometry frame: what the base's odometry (or the recording) says; None:
+    the producer has no odometry apart from ``T_world_cam`` (it is taken as the odometry)."""
     color: np.ndarray = array_field("uint8", ("H", "W", 3))
     """RGB, row-major."""
     depth: np.ndarray = array_field("uint16", ("H", "W"))
@@ -131,12 +138,19 @@ class RGBDFrame(Message):
 class ViewDone(Message):
     """Capture finished view ``iteration``: its frames are out and the base is still."""
 
+    VERSION: ClassVar[int] = 2
+    """v2 added ``odom_pose`` and ``T_odom_cam``."""
+
     iteration: int = bounded(0, 0, MAX_COUNTER)
     """The view's number, that of the NavGoal it answers (0 = the first view, in place)."""
     pose: RobotPose = field(default_factory=RobotPose)
-    """Pose of the base at the view."""
+    """Pose of the base at the view, map frame (capture's estimate)."""
     T_world_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
-    """Camera pose at the view."""
+    """Camera pose at the view, map frame (capture's estimate)."""
+    odom_pose: RobotPose | None = None
+    """Pose of the base at the view by its odometry (odometry frame); None: ``pose`` is the odometry."""
+    T_odom_cam: np.ndarray | None = array_field("float64", (4, 4), optional=True, check="rigid_transform")
+    """Camera pose at the view by odometry; None: ``T_world_cam`` is the odometry."""
     first_seq: int = bounded(0, 0, MAX_COUNTER)
     """Sequence number of the first RGBDFrame of this view."""
     last_seq: int = bounded(0, 0, MAX_COUNTER)
@@ -165,15 +179,17 @@ class NavGoal(Message):
 class NavStatus(Message):
     """Progress of the base toward a goal."""
 
-    VERSION: ClassVar[int] = 2
-    """v2 added ``last_view``."""
+    VERSION: ClassVar[int] = 3
+    """v2 added ``last_view``, v3 ``odom_pose``."""
 
     iteration: int = bounded(0, 0, MAX_COUNTER)
     """The goal this reports on."""
     state: str = one_of("moving", "reached", "failed")
     """Under way, arrived, or stopped short (before a collision)."""
     pose: RobotPose = field(default_factory=RobotPose)
-    """Pose of the base now."""
+    """Pose of the base now, map frame (capture's estimate)."""
+    odom_pose: RobotPose | None = None
+    """Pose of the base now by its odometry; None: ``pose`` is the odometry."""
     odometry: Odometry = field(default_factory=Odometry)
     """Cumulative odometry of the scan now."""
     detail: str = ""
@@ -316,6 +332,28 @@ class Interest(Message):
     """The candidate views considered."""
     chosen: int = bounded(-1, -1, MAX_COUNTER)
     """Index into ``candidates``, -1 when none was chosen."""
+
+
+@message
+class LocalisationCorrection(Message):
+    """Where the odometry frame sits in the map, after fusion registered view ``iteration``."""
+
+    iteration: int = bounded(0, 0, MAX_COUNTER)
+    """The view whose frames were registered."""
+    T_map_odom: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
+    """The correction: map pose = ``T_map_odom`` @ odometry pose. Capture applies its inverse to goals."""
+    T_map_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
+    """The view's last frame's camera pose as fusion integrated it (map frame)."""
+    T_odom_cam: np.ndarray = array_field("float64", (4, 4), default=np.eye(4), check="rigid_transform")
+    """The same frame's pose by odometry."""
+    accepted: bool = False
+    """Whether that frame's registration was accepted (else odometry, with the previous correction, was kept)."""
+    fitness: float = bounded(0.0, 0.0, 1.0)
+    """Fraction of the frame's points with a map correspondence."""
+    rmse_m: float = bounded(0.0, 0.0)
+    """RMS point-to-plane residual of those correspondences, metres."""
+    reason: str = ""
+    """Why the registration was rejected, or "" (accepted), or "first view" (nothing to register to)."""
 
 
 @message

@@ -1,7 +1,8 @@
 """Watching a scan from outside: progress, timing on the critical path, and memory (SC).
 
 The demo and eval runners attach a :class:`ScanMonitor` to the stack's router. It decodes the
-loop's own messages (NavGoal, ViewDone, Recomposition, ScanDone) to show a live progress line
+loop's own messages (NavGoal, ViewDone, Recomposition, ScanDone, and the localisation
+corrections the report's ATE is computed from) to show a live progress line
 and to time the compute on the loop's critical path — from each ViewDone to the next NavGoal
 (fusion's per-view work, the experts, the NBV); simulated rendering and motion are not compute —
 and samples the summed PSS of every service process (shared libraries count once) for SC.
@@ -18,11 +19,11 @@ import psutil
 from common import keys
 from common.codec import MessageError, decode
 from common.config import TransportConfig
-from common.messages import NavGoal, Recomposition, ScanDone, ViewDone
+from common.messages import LocalisationCorrection, NavGoal, Recomposition, ScanDone, ViewDone
 from common.transport import Bus, open_session
 
 ROUTES = {keys.NAV_GOAL: NavGoal, keys.VIEW: ViewDone, keys.RECOMPOSITION: Recomposition,
-          keys.SCAN_DONE: ScanDone}
+          keys.SCAN_DONE: ScanDone, keys.LOCALISATION: LocalisationCorrection}
 
 
 @dataclass
@@ -31,6 +32,8 @@ class ScanProgress:
 
     views: list[ViewDone] = field(default_factory=list)
     goals: list[NavGoal] = field(default_factory=list)
+    corrections: dict[int, LocalisationCorrection] = field(default_factory=dict)
+    """Fusion's localisation correction after each view, by iteration (the latest sent for it)."""
     objects: int = 0
     """Objects in the latest recomposition."""
     done: ScanDone | None = None
@@ -42,7 +45,7 @@ class ScanProgress:
     """Per-service peak RSS."""
     started: float = field(default_factory=time.monotonic)
 
-    def record(self, msg: NavGoal | ViewDone | Recomposition | ScanDone) -> None:
+    def record(self, msg: NavGoal | ViewDone | Recomposition | ScanDone | LocalisationCorrection) -> None:
         """Take one of the loop's messages into account.
 
         A goal resent (its answer was lost) is one goal, decided when first sent; a view captured
@@ -56,6 +59,8 @@ class ScanProgress:
                 self.goals.append(msg)
         elif isinstance(msg, ScanDone):
             self.done = msg
+        elif isinstance(msg, LocalisationCorrection):
+            self.corrections[msg.iteration] = msg
         elif msg.iteration >= self.latest_recomposition:
             self.latest_recomposition = msg.iteration
             self.objects = len(msg.objects)

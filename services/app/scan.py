@@ -30,6 +30,8 @@ ORACLE = "oracle"
 """The segmentation source that is the simulator's ground truth (through its error model)."""
 OUTPUTS = ("recomposition.json", "scene.glb", "topdown.png", "recording.mcap")
 """What the recorder writes into the output directory."""
+TRUTH_LOG = "sim_truth.jsonl"
+"""The simulated base's true camera poses, beside the outputs (for the report's ATE only)."""
 
 
 @dataclass
@@ -57,6 +59,10 @@ class DemoConfig:
     segmentation: str = "learned"
     """Where the masks come from: a preset of the segmentation expert ("learned", the trained network;
     "classical"), or "oracle": the simulator's own masks through its error model (ground truth, sim only)."""
+    odometry_model: str = "drift"
+    """The simulated base's odometry: "drift" (sim.odometry's error model) or "perfect" (the true motion)."""
+    localisation: bool = True
+    """Fusion registers frames against its map and corrects the drift (False: odometry as it is)."""
     workers: dict[str, int] = field(default_factory=lambda: {"segmentation": 1, "perception": 1, "retrieval": 1})
     """Expert worker processes per pool."""
     services: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -91,14 +97,20 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
         known = ", ".join(m for m in METHODS if m != "recording")
         raise ValueError(f"unknown method {config.method!r}; known: {known} (recording is scan-file's)")
     method = METHODS[config.method]
+    from sim.odometry import MODELS
+
+    if config.odometry_model not in MODELS:
+        raise ValueError(f"unknown odometry model {config.odometry_model!r}; known: {', '.join(MODELS)}")
     scan = f"{config.method}-{config.seed}-{int(time.time() * 1000)}"
     oracle = config.segmentation == ORACLE
     services = {
         "capture": {"checkpoint_dir": str(out / "state"),
                     "sim": {"scene": str(spec_path), "seed": config.seed, "catalog": str(catalog_root),
-                            "renderer": config.renderer, "masks": oracle}},
+                            "renderer": config.renderer, "masks": oracle, "truth_log": str(out / TRUTH_LOG),
+                            "odometry": {"model": config.odometry_model}}},
         "fusion": {"dense": bool(method.dense_fusion), "checkpoint_dir": str(out / "state"),
-                   "segmentation": {"enabled": not oracle, "preset": "" if oracle else config.segmentation}},
+                   "segmentation": {"enabled": not oracle, "preset": "" if oracle else config.segmentation},
+                   "localisation": {"enabled": config.localisation}},
         "retrieval": {"catalog_dir": str(catalog_root)},
         "planner": {"method": config.method, "max_views": config.max_views, "catalog": str(catalog_root)},
         "recorder": {"out_dir": str(out), "catalog": str(catalog_root)},
@@ -135,12 +147,15 @@ def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: f
     """report.json: the paper's metrics (docs/metrics.md) for this scan."""
     from sim.metrics import recomposition_metrics, scanning_figures
     from sim.model_geometry import ModelGeometry
+    from sim.trajectory_metrics import read_truth, trajectory_errors
 
     recomposition = json.loads((out / "recomposition.json").read_text())
     metrics = recomposition_metrics(spec, recomposition, ModelGeometry(catalog))
+    truth = read_truth(out / TRUTH_LOG) if (out / TRUTH_LOG).exists() else []
+    trajectory = trajectory_errors(truth, [progress.corrections[k] for k in sorted(progress.corrections)])
     next_best_views = max(0, len(progress.goals) - 1)  # goal 0 captures in place; it is no NBV
     scanning = scanning_figures(progress.meters, progress.motion_s, progress.compute_s, next_best_views)
-    return {**scanning, "SC": progress.peak_pss_bytes / 1e9, **metrics.figures, "wall_s": wall_s,
+    return {**scanning, "SC": progress.peak_pss_bytes / 1e9, **metrics.figures, **trajectory, "wall_s": wall_s,
             "views": len(progress.views), "compute_s": progress.compute_s, "motion_s": progress.motion_s,
             "done_reason": progress.done.reason if progress.done else "",
             "trajectory": [[v.pose.x, v.pose.y, v.pose.yaw] for v in progress.views],
@@ -189,6 +204,7 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
     """Run one scan end to end; returns the report (also written to ``out/report.json``)."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / TRUTH_LOG).unlink(missing_ok=True)  # a rerun into the same directory starts a new trajectory
     catalog, spec, spec_path = prepare_room(config, out)
     deployment = deployment_for(config, catalog.root, spec_path, out)
     started = time.monotonic()
@@ -196,7 +212,7 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
                          on_progress=on_progress)
     wall_s = time.monotonic() - started
     report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
-              "segmentation": config.segmentation,
-              **score(spec, catalog, out, progress, wall_s)}
+              "segmentation": config.segmentation, "odometry": config.odometry_model,
+              "localisation": config.localisation, **score(spec, catalog, out, progress, wall_s)}
     (out / "report.json").write_text(json.dumps(report, indent=1))
     return report

@@ -9,6 +9,7 @@ them (never ground truth) and executes planar moves, reporting honestly whether 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -16,6 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from common.messages import InstanceLabel, Odometry, RobotPose
+from sim.odometry import OdometryModelConfig
 
 
 @dataclass
@@ -28,7 +30,8 @@ class CapturedFrame:
     """(H, W) uint16 in ``depth_scale`` units, 0 = invalid."""
     depth_scale: float
     K: np.ndarray
-    T_world_cam: np.ndarray
+    T_odom_cam: np.ndarray
+    """Camera pose by the base's odometry (or the recording's own pose): the odometry frame."""
     instance_mask: np.ndarray | None = None
     """(H, W) int32 segmenter labels, arbitrary per frame."""
     labels: list[InstanceLabel] = field(default_factory=list)
@@ -48,7 +51,7 @@ class CaptureBackend(Protocol):
 
     @property
     def pose(self) -> RobotPose:
-        """The base's planar pose now."""
+        """The base's planar pose now, by its odometry."""
 
     @property
     def camera_pitch(self) -> float:
@@ -56,7 +59,7 @@ class CaptureBackend(Protocol):
 
     @property
     def camera_pose(self) -> np.ndarray:
-        """``T_world_cam`` (4, 4) of the camera now."""
+        """``T_odom_cam`` (4, 4) of the camera now, by the base's odometry."""
 
     @property
     def odometry(self) -> Odometry:
@@ -97,6 +100,11 @@ class SimBackendConfig:
     """Catalog root (None: the default cache dir; built when missing)."""
     renderer: str = "pybullet"
     """Simulator renderer: pybullet (lit RGB) or raycast (faster)."""
+    odometry: OdometryModelConfig = field(default_factory=OdometryModelConfig)
+    """How the base's odometry errs (sim.odometry; ``model: perfect`` reports the true motion)."""
+    truth_log: str = ""
+    """Where the true camera pose of every frame is appended (JSON lines), for scoring only
+    (report.json's ATE) and for a restarted capture's true pose; "": nowhere. Never published."""
     masks: bool = False
     """Publish the simulator's instance masks with each frame: ground truth through the
     segmentation error model (sim.segmentation), the ``oracle`` segmentation preset. Off, frames
@@ -104,11 +112,17 @@ class SimBackendConfig:
 
 
 class SimBackend:
-    """The pybullet simulator as a robot (sim.Simulator behind the backend interface)."""
+    """The pybullet simulator as a robot (sim.Simulator behind the backend interface).
+
+    The simulator holds the true pose and renders from it; the backend reports the pose its
+    drifting odometry gives (sim.odometry) and drives the commanded path in that frame, as a real
+    base does. The true camera pose of every frame goes to ``truth_log`` only, never on the wire.
+    """
 
     def __init__(self, config: SimBackendConfig):
         from common.scene_spec import SceneSpec
         from sim.catalog import open_catalog
+        from sim.odometry import DriftingOdometry
         from sim.rooms import generate_room
         from sim.simulator import SimConfig, Simulator
 
@@ -118,10 +132,14 @@ class SimBackend:
         self.simulator = Simulator(spec, catalog, SimConfig(renderer=config.renderer))
         self.simulator.reset(config.seed)
         self.masks = config.masks
+        self.drift = DriftingOdometry(config.odometry, config.seed)
+        self._odom_pose = self.simulator.robot_pose  # the start pose is known: both frames begin there
+        self._odom_distance_m = 0.0
+        self.truth_log = Path(config.truth_log) if config.truth_log else None
 
     @property
     def pose(self) -> RobotPose:
-        return self.simulator.robot_pose
+        return self._odom_pose
 
     @property
     def camera_pitch(self) -> float:
@@ -129,11 +147,13 @@ class SimBackend:
 
     @property
     def camera_pose(self) -> np.ndarray:
-        return self.simulator.camera_pose
+        from sim.robot import robot_camera_pose
+
+        return robot_camera_pose(self._odom_pose, self.simulator.camera_pitch, self.simulator.config.robot)
 
     @property
     def odometry(self) -> Odometry:
-        return self.simulator.odometry
+        return Odometry(distance_m=self._odom_distance_m, motion_s=self.simulator.odometry.motion_s)
 
     @property
     def exhausted(self) -> bool:
@@ -141,19 +161,60 @@ class SimBackend:
 
     def capture(self) -> CapturedFrame:
         frame = self.simulator.render()
+        T_odom_cam = self.camera_pose
+        if self.truth_log is not None:
+            self._log_truth(T_odom_cam, frame.T_world_cam)
         if not self.masks:
             return CapturedFrame(color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale, K=frame.K,
-                                 T_world_cam=frame.T_world_cam)
+                                 T_odom_cam=T_odom_cam)
         return CapturedFrame(color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale, K=frame.K,
-                             T_world_cam=frame.T_world_cam, instance_mask=frame.instance_mask,
-                             labels=frame.labels)
+                             T_odom_cam=T_odom_cam, instance_mask=frame.instance_mask, labels=frame.labels)
+
+    def _log_truth(self, T_odom_cam: np.ndarray, T_true_cam: np.ndarray) -> None:
+        true = self.simulator.robot_pose
+        line = {"T_odom_cam": T_odom_cam.ravel().tolist(), "T_true_cam": T_true_cam.ravel().tolist(),
+                "pose": [true.x, true.y, true.yaw], "odom_pose": [self._odom_pose.x, self._odom_pose.y, self._odom_pose.yaw],
+                "odom_distance_m": self._odom_distance_m}
+        self.truth_log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.truth_log, "a") as stream:
+            stream.write(json.dumps(line) + "\n")
 
     def move(self, waypoints: np.ndarray, final_yaw: float | None, camera_pitch: float | None) -> Move:
-        result = self.simulator.move(waypoints, final_yaw, camera_pitch)
-        return Move(reached=result.reached, pose=result.pose, detail=result.detail)
+        from sim.odometry import advance, commanded_legs
+
+        if self.drift.perfect:
+            result = self.simulator.move(waypoints, final_yaw, camera_pitch)
+            self._odom_pose, self._odom_distance_m = result.pose, self._odom_distance_m + result.distance_m
+            return Move(reached=result.reached, pose=result.pose, detail=result.detail)
+        self.simulator.move(np.zeros((0, 2)), None, camera_pitch)
+        for leg in commanded_legs(self._odom_pose, waypoints, final_yaw):
+            turn, distance, drift = self.drift.true_leg(leg)
+            true = self.simulator.robot_pose
+            end = advance(true, turn, distance, drift)
+            if leg.distance == 0.0:
+                self.simulator.move(np.zeros((0, 2)), end.yaw, None)
+                self._odom_pose = advance(self._odom_pose, leg.turn, 0.0)
+                continue
+            result = self.simulator.move(np.array([[end.x, end.y]]), None, None)
+            driven = result.distance_m / distance if distance > 0 else 1.0
+            self._odom_pose = advance(self._odom_pose, leg.turn, leg.distance * driven)
+            self._odom_distance_m += leg.distance * driven
+            if not result.reached:
+                return Move(reached=False, pose=self._odom_pose, detail=result.detail)
+            self.simulator.set_robot_pose(RobotPose(x=result.pose.x, y=result.pose.y, yaw=end.yaw))
+        return Move(reached=True, pose=self._odom_pose)
 
     def restore(self, pose: RobotPose, camera_pitch: float, views: int) -> None:
-        self.simulator.set_robot_pose(pose)
+        """Resume at the checkpointed odometry pose; the true pose is the truth log's last, when
+        there is one (else the odometry pose: a restart without a log forgets the drift)."""
+        true = pose
+        if self.truth_log is not None and self.truth_log.exists():
+            lines = self.truth_log.read_text().splitlines()
+            if lines:
+                true = RobotPose(*json.loads(lines[-1])["pose"])
+                self._odom_distance_m = float(json.loads(lines[-1])["odom_distance_m"])
+        self._odom_pose = pose
+        self.simulator.set_robot_pose(true)
         self.simulator.move(np.zeros((0, 2)), None, camera_pitch)
 
     def stop(self) -> None:
@@ -163,15 +224,17 @@ class SimBackend:
         self.simulator.close()
 
 
-CAMERAS = ("sim", "realsense", "file")
+CAMERAS = ("sim", "realsense", "file", "ros2")
 """Cameras by name: the simulator's, a RealSense D435i (services.capture.realsense), a recording
-(services.capture.file_camera)."""
-BASES = ("sim", "none")
-"""Bases by name: the simulator's, or none (a hand-held camera, services.capture.rig.HandHeld)."""
+(services.capture.file_camera), realsense2_camera's topics through Zenoh (services.capture.ros2.camera)."""
+BASES = ("sim", "none", "ros2")
+"""Bases by name: the simulator's, none (a hand-held camera, services.capture.rig.HandHeld), or a
+ROS 2 base through Zenoh (services.capture.ros2.base)."""
 
 
-def build_backend(camera: str, base: str, config) -> CaptureBackend:
-    """The backend of ``camera`` on ``base``, configured from the capture config's sections."""
+def build_backend(camera: str, base: str, config, session=None) -> CaptureBackend:
+    """The backend of ``camera`` on ``base``, configured from the capture config's sections;
+    ``session`` (the service's Zenoh session) reaches a ROS 2 camera or base."""
     if camera not in CAMERAS:
         raise ValueError(f"capture.camera: expected one of {', '.join(CAMERAS)}, got {camera!r}")
     if base not in BASES:
@@ -181,18 +244,55 @@ def build_backend(camera: str, base: str, config) -> CaptureBackend:
             raise ValueError(f"capture: camera {camera!r} on base {base!r}: the simulator is camera and base "
                              "at once (camera sim needs base sim, and base sim camera sim)")
         return SimBackend(config.sim)
-    from services.capture.rig import CameraMount, HandHeld, Rig
+    if "ros2" in (camera, base) and session is None:
+        raise ValueError("capture: a ROS 2 camera or base needs the service's Zenoh session")
+    if camera == "realsense" and base == "ros2" and config.ros2_base.obstacle_stop_m > 0:
+        raise ValueError("capture: the realsense camera cannot feed depth while the ROS 2 base moves; set "
+                         "ros2_base.obstacle_stop_m: 0 (no obstacle stop) or take the camera from ROS 2 (camera ros2)")
+    from services.capture.rig import CameraMount, Rig
 
-    if camera == "realsense":
-        from services.capture.realsense import RealSenseCamera
-
-        device = RealSenseCamera(config.realsense)
-    else:
-        from services.capture.file_camera import FileCamera
-
-        device = FileCamera(config.file)
+    mount = CameraMount.load(config.mount) if config.mount else None
+    device = _camera(camera, config, session)
     try:
-        return Rig(device, HandHeld(), CameraMount.load(config.mount) if config.mount else None)
+        body = _base(base, config, session, device, mount)
+        return Rig(device, body, mount)
     except BaseException:
         device.close()
         raise
+
+
+def _camera(name: str, config, session):
+    if name == "realsense":
+        from services.capture.realsense import RealSenseCamera
+
+        return RealSenseCamera(config.realsense)
+    if name == "ros2":
+        from services.capture.ros2.camera import Ros2Camera
+
+        return Ros2Camera(config.ros2_camera, session)
+    from services.capture.file_camera import FileCamera
+
+    return FileCamera(config.file)
+
+
+def _base(name: str, config, session, camera, mount):
+    """The base; a ROS 2 base's obstacle stop is fed every depth image of a ROS 2 camera, with the
+    mount from the calibration file or, when there is none, from tf (base_link to the optical frame)."""
+    from services.capture.rig import HandHeld
+
+    if name == "none":
+        return HandHeld()
+    from services.capture.ros2.base import Ros2Base
+    from services.capture.ros2.camera import Ros2Camera
+
+    base = Ros2Base(config.ros2_base, session)
+    if isinstance(camera, Ros2Camera):
+        def feed(depth: np.ndarray, depth_scale: float, K: np.ndarray) -> None:
+            try:
+                T_base_cam = mount.T_base_cam if mount is not None else camera.lookup("base_link")
+            except LookupError:
+                return  # tf_static not in yet: no depth for the obstacle stop, which then refuses to drive
+            base.observe_depth(depth, depth_scale, K, T_base_cam)
+
+        camera.add_depth_listener(feed)
+    return base

@@ -198,7 +198,7 @@ class Rig:
             self.base.follow(pose, frame.timestamp_s)
         self._last_pose = pose
         return CapturedFrame(color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale, K=frame.K,
-                             T_world_cam=pose)
+                             T_odom_cam=pose)
 
     def move(self, waypoints: np.ndarray, final_yaw: float | None, camera_pitch: float | None) -> Move:
         return self.base.move(waypoints, final_yaw, camera_pitch)

@@ -1,12 +1,16 @@
 """The capture service: executes NavGoals and publishes what the camera sees (docs/architecture.md).
 
 For each NavGoal k (see the scan-loop protocol): follow the path (NavStatus "moving"), capture
-``frames_per_view`` RGBDFrames at the goal (and optionally one every ``frames_while_moving_m``
-on the way), publish NavStatus "reached" — or "failed" with the reason, after stopping short of
+``frames_per_view`` RGBDFrames at the goal (and one every ``frames_while_moving_m`` on the way), publish NavStatus "reached" — or "failed" with the reason, after stopping short of
 the collision and still capturing where it stopped — then ViewDone k with cumulative odometry.
 An empty path means "capture where you stand" (goal 0). A goal whose iteration was already
 executed is ignored. Pose, odometry and the last iteration are checkpointed after every view,
 so a restarted capture resumes where the robot is instead of teleporting it home.
+
+Goals come in the planner's map frame and the base drives by its odometry: capture converts them
+with fusion's latest localisation correction (services.capture.map_frame, checkpointed too), and
+reports every pose in both frames (``T_world_cam`` / ``pose``: map estimate; ``T_odom_cam`` /
+``odom_pose``: odometry).
 """
 
 from __future__ import annotations
@@ -21,12 +25,23 @@ from common import keys
 from common.atomic import write_atomic
 from common.config import service_config
 from common.logs import event
-from common.messages import NavGoal, NavStatus, Odometry, RGBDFrame, RobotPose, ViewDone
+from common.map_frame import MapFrame
+from common.messages import (
+    LocalisationCorrection,
+    NavGoal,
+    NavStatus,
+    Odometry,
+    RGBDFrame,
+    RobotPose,
+    ViewDone,
+)
 from common.paths import state_dir
 from common.runtime import Service
 from services.capture.backends import CaptureBackend, CapturedFrame, SimBackendConfig, build_backend
 from services.capture.file_camera import FileCameraConfig
 from services.capture.realsense_config import RealSenseConfig
+from services.capture.ros2.base import Ros2BaseConfig
+from services.capture.ros2.camera import Ros2CameraConfig
 
 
 @dataclass
@@ -34,17 +49,18 @@ class CaptureConfig:
     """The capture service."""
 
     camera: str = "sim"
-    """The camera: sim, realsense (a D435i, live or a recording played as if live) or file (a
-    recording's views, with their poses: recompose scan-file)."""
+    """The camera: sim, realsense (a D435i, live or a recording played as if live), file (a
+    recording's views, with their poses: recompose scan-file) or ros2 (realsense2_camera's topics)."""
     base: str = "sim"
-    """What carries it: sim, or none (hand-held: the camera's own pose is the base's)."""
+    """What carries it: sim, none (hand-held: the camera's own pose is the base's) or ros2."""
     mount: str = ""
     """Calibration file of the camera's mount on the base (T_base_cam; services.capture.rig.CameraMount);
     needed when the frames carry no pose of their own."""
     frames_per_view: int = 1
     """Frames captured at each goal."""
-    frames_while_moving_m: float = 0.0
-    """Also capture a frame every this many metres on the way (0 = only at the goal)."""
+    frames_while_moving_m: float = 0.4
+    """Also capture a frame every this many metres on the way (0 = only at the goal): fusion's
+    localisation tracks odometry's drift through them (docs/localisation.md)."""
     checkpoint_dir: str | None = None
     """Where pose/odometry are checkpointed (None: $RECOMPOSE_CACHE/state or ~/.cache/recompose/state)."""
     sim: SimBackendConfig = field(default_factory=SimBackendConfig)
@@ -53,6 +69,10 @@ class CaptureConfig:
     """The RealSense camera (camera realsense)."""
     file: FileCameraConfig = field(default_factory=FileCameraConfig)
     """The recording played as the camera (camera file)."""
+    ros2_camera: Ros2CameraConfig = field(default_factory=Ros2CameraConfig)
+    """realsense2_camera's topics through zenoh-bridge-ros2dds (camera ros2; docs/ros2.md)."""
+    ros2_base: Ros2BaseConfig = field(default_factory=Ros2BaseConfig)
+    """A ROS 2 base through zenoh-bridge-ros2dds: cmd_vel out, odom in (base ros2; docs/ros2.md)."""
 
 
 def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> list[np.ndarray]:
@@ -83,14 +103,18 @@ class CaptureService(Service):
         self.config = service_config(self.deployment, "capture", CaptureConfig)
         if self.config.frames_per_view < 1:
             raise ValueError("capture.frames_per_view must be >= 1")
-        self.backend: CaptureBackend = build_backend(self.config.camera, self.config.base, self.config)
+        self.backend: CaptureBackend = build_backend(self.config.camera, self.config.base, self.config,
+                                                     session=self.bus.session)
         self.checkpoint = state_dir(self.config.checkpoint_dir) / self.robot / self.scan / "capture.json"
         self.last_iteration = -1
         self.odometry_base = Odometry()
+        self.map = MapFrame()
+        """The latest localisation correction: where the odometry frame sits in the planner's map."""
         self._restore()
         self.frames = self.publisher(keys.RGBD, large=True)
         self.status = self.publisher(keys.NAV_STATUS)
         self.views = self.publisher(keys.VIEW)
+        self.subscribe(keys.LOCALISATION, LocalisationCorrection, self.on_correction, capacity=4)
         self.subscribe(keys.NAV_GOAL, NavGoal, self.on_goal, capacity=4)
 
     def _restore(self) -> None:
@@ -103,20 +127,21 @@ class CaptureService(Service):
             iteration = int(saved["iteration"])
             odometry = Odometry(**saved["odometry"])
             pose, pitch = RobotPose(**saved["pose"]), float(saved["camera_pitch"])
+            correction = MapFrame(np.array(saved.get("T_map_odom", np.eye(4)), dtype=np.float64).reshape(4, 4))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             aside = self.checkpoint.with_name(self.checkpoint.name + ".bad")
             self.checkpoint.replace(aside)
             event(self.log, logging.WARNING, "unreadable checkpoint set aside; starting clean", path=str(aside),
                   error=f"{type(exc).__name__}: {exc}")
             return
-        self.last_iteration, self.odometry_base = iteration, odometry
+        self.last_iteration, self.odometry_base, self.map = iteration, odometry, correction
         self.backend.restore(pose, pitch, views=iteration + 1)
         event(self.log, logging.INFO, "restored", iteration=self.last_iteration, **saved["pose"])
 
     def _save(self) -> None:
         write_atomic(self.checkpoint, json.dumps({
             "iteration": self.last_iteration, "pose": asdict(self.backend.pose), "odometry": asdict(self.odometry()),
-            "camera_pitch": self.backend.camera_pitch}).encode())
+            "camera_pitch": self.backend.camera_pitch, "T_map_odom": self.map.T_map_odom.tolist()}).encode())
 
     def odometry(self) -> Odometry:
         """Cumulative odometry of the scan (across restarts)."""
@@ -124,15 +149,21 @@ class CaptureService(Service):
         return Odometry(distance_m=self.odometry_base.distance_m + now.distance_m,
                         motion_s=self.odometry_base.motion_s + now.motion_s)
 
+    def on_correction(self, correction: LocalisationCorrection) -> None:
+        """Take fusion's latest map-to-odometry correction for the goals and poses to come."""
+        self.map = MapFrame(correction.T_map_odom)
+
     def _publish_frame(self, frame: CapturedFrame) -> int:
         height, width = frame.depth.shape
-        return self.frames.put(RGBDFrame(K=frame.K, width=width, height=height, T_world_cam=frame.T_world_cam,
+        return self.frames.put(RGBDFrame(K=frame.K, width=width, height=height,
+                                         T_world_cam=self.map.camera_to_map(frame.T_odom_cam), T_odom_cam=frame.T_odom_cam,
                                          color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale,
                                          instance_mask=frame.instance_mask, labels=frame.labels))
 
     def _status(self, goal: NavGoal, state: str, detail: str = "") -> None:
-        self.status.put(NavStatus(iteration=goal.iteration, state=state, pose=self.backend.pose,
-                                  odometry=self.odometry(), detail=detail,
+        odom_pose = self.backend.pose
+        self.status.put(NavStatus(iteration=goal.iteration, state=state, pose=self.map.pose_to_map(odom_pose),
+                                  odom_pose=odom_pose, odometry=self.odometry(), detail=detail,
                                   last_view=state != "moving" and self.backend.exhausted))
 
     def on_goal(self, goal: NavGoal) -> None:
@@ -154,10 +185,11 @@ class CaptureService(Service):
         if len(goal.path):
             self._status(goal, "moving")
             start = np.array([self.backend.pose.x, self.backend.pose.y])
-            chunks = resample_path(goal.path, start, self.config.frames_while_moving_m)
+            path, yaw = self.map.path_to_odom(goal.path), self.map.yaw_to_odom(goal.target.yaw)
+            chunks = resample_path(path, start, self.config.frames_while_moving_m)
             for index, chunk in enumerate(chunks):
                 last = index == len(chunks) - 1
-                move = self.backend.move(chunk, goal.target.yaw if last else None, goal.camera_pitch)
+                move = self.backend.move(chunk, yaw if last else None, goal.camera_pitch)
                 if not move.reached:
                     reached, detail = False, move.detail
                     break
@@ -171,8 +203,10 @@ class CaptureService(Service):
         if not reached:
             event(self.log, logging.WARNING, "goal not reached", iteration=goal.iteration, detail=detail)
         self.last_iteration = goal.iteration
-        self.views.put(ViewDone(iteration=goal.iteration, pose=self.backend.pose,
-                                T_world_cam=self.backend.camera_pose, first_seq=min(seqs), last_seq=max(seqs),
+        odom_pose, T_odom_cam = self.backend.pose, self.backend.camera_pose
+        self.views.put(ViewDone(iteration=goal.iteration, pose=self.map.pose_to_map(odom_pose),
+                                T_world_cam=self.map.camera_to_map(T_odom_cam), odom_pose=odom_pose,
+                                T_odom_cam=T_odom_cam, first_seq=min(seqs), last_seq=max(seqs),
                                 odometry=self.odometry()))
         self._save()
 

@@ -138,6 +138,12 @@ def _subsample(frame: RGBDFrame, columns: int, config: IntakeConfig, objects_onl
     return depth_m, rays[pixels], None if labels is None else labels[pixels]
 
 
+def camera_points(frame: RGBDFrame, columns: int, config: IntakeConfig) -> np.ndarray:
+    """Camera-frame points (N, 3) float32 of the valid depth on a ``columns``-wide pixel subsample."""
+    depth_m, rays, _ = _subsample(frame, columns, config)
+    return rays * depth_m[:, None]
+
+
 def _detections(frame: RGBDFrame, config: IntakeConfig) -> list[Detection]:
     """Per-label world points of the frame's instance mask (labels without an InstanceLabel ignored)."""
     if frame.instance_mask is None or not frame.labels:

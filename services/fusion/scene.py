@@ -12,16 +12,26 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from common.codec import decode, encode
-from common.messages import Layout, ObjectState, RGBDFrame, RobotPose, SceneState, ViewDone
+from common.map_frame import MapFrame
+from common.messages import (
+    Layout,
+    LocalisationCorrection,
+    ObjectState,
+    RGBDFrame,
+    RobotPose,
+    SceneState,
+    ViewDone,
+)
 from services.fusion.dense import DenseConfig, DenseTSDF
-from services.fusion.intake import IntakeConfig, observe
+from services.fusion.intake import IntakeConfig, check_frame, observe
 from services.fusion.layout import GridLayers, LayoutConfig, estimate_layout
+from services.fusion.localisation import LocalisationConfig, Localiser, Registration
 from services.fusion.objects import ObjectConfig, ObjectTracker
 from services.fusion.occupancy import OccupancyConfig, OccupancyMap
 from services.fusion.segmentation import FusionSegmentationConfig
@@ -33,6 +43,8 @@ class FusionConfig:
 
     intake: IntakeConfig = field(default_factory=IntakeConfig)
     """Frame checks and back-projection density."""
+    localisation: LocalisationConfig = field(default_factory=LocalisationConfig)
+    """Frame-to-map registration: the correction of odometry's drift."""
     objects: ObjectConfig = field(default_factory=ObjectConfig)
     """Object association, fusion and per-view cleaning."""
     occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
@@ -59,6 +71,7 @@ class SceneFusion:
     def __init__(self, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
         self.tracker = ObjectTracker(self.config.objects)
+        self.localiser = Localiser(self.config.localisation, self.config.intake)
         self.occupancy = OccupancyMap(self.config.occupancy)
         self.dense = DenseTSDF(self.config.tsdf) if self.config.dense else None
         self.n_frames = 0
@@ -77,8 +90,13 @@ class SceneFusion:
     def integrate(self, frame: RGBDFrame) -> dict[int, int]:
         """Fuse one frame; returns frame label -> object id. Raises FrameRejected, changing nothing."""
         started = time.perf_counter()
+        check_frame(frame, self.config.intake)
+        registration = self.localiser.register(frame)
+        localised = time.perf_counter()
+        frame = replace(frame, T_world_cam=registration.T_map_cam)
         observation = observe(frame, self.config.intake)
         self.occupancy.check_cover(*self.occupancy.required_box(observation))
+        self.localiser.commit(frame, registration)
         intake = time.perf_counter()
         labels_to_ids = self.tracker.integrate(observation.detections)
         objects = time.perf_counter()
@@ -86,20 +104,24 @@ class SceneFusion:
         grid = time.perf_counter()
         if self.dense is not None:
             self.dense.integrate(frame)
-        self.stage_seconds.update(intake=intake - started, objects=objects - intake, grid=grid - objects,
-                                  dense=time.perf_counter() - grid)
+        self.stage_seconds.update(localise=localised - started, intake=intake - localised, objects=objects - intake,
+                                  grid=grid - objects, dense=time.perf_counter() - grid)
         self.n_frames += 1
         return labels_to_ids
 
     def finish_view(self, view: ViewDone) -> SceneState:
-        """The per-view work after view ``view.iteration``; returns (and keeps) the new state."""
+        """The per-view work after view ``view.iteration``; returns (and keeps) the new state.
+
+        The robot's pose in the state is its odometry pose under the current correction (capture's
+        map estimate came before this view's frames were registered)."""
         started = time.perf_counter()
         self.tracker.finalize_view()
-        self.occupancy.mark_robot(np.array([view.pose.x, view.pose.y]))
+        pose = view.pose if view.odom_pose is None else MapFrame(self.localiser.T_map_odom).pose_to_map(view.odom_pose)
+        self.occupancy.mark_robot(np.array([pose.x, pose.y]))
         cleaned = time.perf_counter()
         layout = estimate_layout(self.grid_layers(), self.config.layout)
         laid_out = time.perf_counter()
-        self.latest = self.scene_state(view.iteration, layout, view.pose)
+        self.latest = self.scene_state(view.iteration, layout, pose)
         self.stage_seconds.update(clean=cleaned - started, layout=laid_out - cleaned,
                                   state=time.perf_counter() - laid_out)
         return self.latest
@@ -118,7 +140,7 @@ class SceneFusion:
     def bytes_held(self) -> int:
         """Bytes of the scene memory: object clouds, grid layers and the dense TSDF if any."""
         dense = self.dense.nbytes if self.dense is not None else 0
-        return self.tracker.nbytes + self.occupancy.nbytes + dense
+        return self.tracker.nbytes + self.occupancy.nbytes + self.localiser.nbytes + dense
 
     def scene_state(self, iteration: int, layout: Layout, pose: RobotPose) -> SceneState:
         """The SceneState message of the memory as it is now."""
@@ -128,11 +150,19 @@ class SceneFusion:
         return SceneState(iteration=iteration, grid=self.occupancy.grid(), layout=layout, objects=objects,
                           robot_pose=RobotPose(x=pose.x, y=pose.y, yaw=pose.yaw), bytes_held=self.bytes_held)
 
+    def correction(self, iteration: int) -> LocalisationCorrection:
+        """The localisation correction after view ``iteration``, with its last frame's registration."""
+        last = self.localiser.last or Registration(np.eye(4), np.eye(4), accepted=False, reason="no frame")
+        return LocalisationCorrection(iteration=iteration, T_map_odom=self.localiser.T_map_odom.copy(),
+                                      T_map_cam=last.T_map_cam, T_odom_cam=last.T_odom_cam, accepted=last.accepted,
+                                      fitness=min(1.0, max(0.0, last.fitness)), rmse_m=max(0.0, last.rmse_m),
+                                      reason=last.reason)
+
     # ------------------------------------------------------------ checkpoints
 
     def to_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this memory is (see :mod:`.checkpoint`)."""
-        return {"n_frames": self.n_frames, "tracker": self.tracker.to_state(),
+        return {"n_frames": self.n_frames, "tracker": self.tracker.to_state(), "localiser": self.localiser.to_state(),
                 "occupancy": self.occupancy.to_state(),
                 "dense": self.dense.to_state() if self.dense is not None else None,
                 "latest": encode(self.latest) if self.latest is not None else None}
@@ -143,6 +173,7 @@ class SceneFusion:
             raise ValueError("checkpoint and config disagree on dense mode")
         self.n_frames = int(state["n_frames"])
         self.tracker.load_state(state["tracker"])
+        self.localiser.load_state(state["localiser"])
         self.occupancy.load_state(state["occupancy"])
         if self.dense is not None:
             self.dense.load_state(state["dense"])

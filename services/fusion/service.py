@@ -55,6 +55,7 @@ class FusionService(Service):
         if self.config.checkpoint:
             self.restore()
         self.state_publisher = self.publisher(keys.FUSION_STATE, large=True)
+        self.correction_publisher = self.publisher(keys.LOCALISATION)
         segmentation = self.config.segmentation
         self.segmenter = (self.pool("segmentation", timeout_s=segmentation.timeout_s, attempts=segmentation.attempts)
                           if segmentation.enabled else None)
@@ -144,12 +145,16 @@ class FusionService(Service):
         # ViewDone sent again with it; published first, the view could be seen and then lost.
         size = (save_checkpoint(self.checkpoint_file, self.robot, self.scan, self.fusion.to_state())
                 if self.config.checkpoint else 0)
+        correction = self.fusion.correction(view.iteration)
+        self.correction_publisher.put(correction)  # before the state: the next goal is planned on it
         self.state_publisher.put(state)
         self.counters["views"] += 1
         event(self.log, logging.INFO, "view fused", iteration=view.iteration, frames=self._frames_in_view,
               expected_frames=view.last_seq - view.first_seq + 1, objects=len(state.objects),
               bytes_held=state.bytes_held, walls=len(state.layout.walls),
-              view_ms=round((finished - started) * 1e3, 1), checkpoint_kb=round(size / 1024))
+              view_ms=round((finished - started) * 1e3, 1), checkpoint_kb=round(size / 1024),
+              localised=correction.accepted, fitness=round(correction.fitness, 3),
+              rmse_cm=round(correction.rmse_m * 100, 2), **({"rejected": correction.reason} if correction.reason else {}))
         self._frames_in_view = 0
         self._last_frame_seq = -1
 

@@ -26,15 +26,15 @@ PLACED = m.PlacedObject(id=3, category="chair", cad_id="chair_001", translation=
 
 SAMPLES: list = [
     m.RGBDFrame(K=np.array([[615.0, 0, 320], [0, 615, 240], [0, 0, 1]]), width=8, height=6,
-                T_world_cam=np.eye(4), color=RNG.integers(0, 255, (6, 8, 3), dtype=np.uint8),
+                T_world_cam=np.eye(4), T_odom_cam=np.eye(4), color=RNG.integers(0, 255, (6, 8, 3), dtype=np.uint8),
                 depth=RNG.integers(0, 5000, (6, 8), dtype=np.uint16),
                 instance_mask=RNG.integers(0, 3, (6, 8), dtype=np.int32),
                 labels=[m.InstanceLabel(label=1, category="chair", score=0.9, category_scores={"chair": 0.9, "sofa": 0.1})]),
-    m.ViewDone(iteration=2, pose=m.RobotPose(1, 2, 0.5), first_seq=10, last_seq=12,
-               odometry=m.Odometry(distance_m=3.5, motion_s=9.0)),
+    m.ViewDone(iteration=2, pose=m.RobotPose(1, 2, 0.5), odom_pose=m.RobotPose(1.1, 2, 0.4), first_seq=10,
+               last_seq=12, odometry=m.Odometry(distance_m=3.5, motion_s=9.0)),
     m.NavGoal(iteration=3, target=m.RobotPose(2, 1, -1.0), camera_pitch=0.3,
               path=np.array([[0, 0], [1, 1], [2, 1.0]]), reason="frontier"),
-    m.NavStatus(iteration=3, state="failed", pose=m.RobotPose(1, 1, 0), detail="blocked"),
+    m.NavStatus(iteration=3, state="failed", pose=m.RobotPose(1, 1, 0), detail="blocked", last_view=True),
     m.SceneState(iteration=4, grid=m.OccupancyGrid(cells=np.ones((5, 7), np.uint8),
                                                    obstacles=np.zeros((5, 7), np.uint8),
                                                    origin=np.array([-1.0, -2.0]), resolution=0.05),
@@ -69,6 +69,8 @@ SAMPLES: list = [
     r.Probe(payload=b"abc", work_iterations=5),
     r.ProbeReply(payload=b"abc", worker="w1", checksum=42),
     r.RpcError(code="bad_request", detail="empty cloud", worker="w1"),
+    m.LocalisationCorrection(iteration=3, T_map_odom=np.eye(4), T_map_cam=np.eye(4), T_odom_cam=np.eye(4),
+                             accepted=True, fitness=0.8, rmse_m=0.01),
 ]
 
 
@@ -118,7 +120,7 @@ def _raw(sample) -> dict:
 
 @pytest.mark.parametrize("mutate, needle", [
     (lambda d: d.update(type="Nope"), "unknown message type"),
-    (lambda d: d.update(version=2), "v1 expected"),
+    (lambda d: d.update(version=3), "v2 expected"),
     (lambda d: d.pop("depth"), "RGBDFrame.depth: missing"),
     (lambda d: d["depth"].update(dtype="<f4"), "expected dtype <u2"),
     (lambda d: d["depth"].update(shape=[6, 9]), "is 9 but W = 8"),
@@ -273,8 +275,8 @@ def test_message_map_claiming_4m_entries_names_its_first_unknown_key():
 
 
 @pytest.mark.parametrize("mutate, needle", [
-    (lambda d: d.update(version=True), "v1 expected, got bool True"),
-    (lambda d: d.update(version=1.0), "v1 expected, got float 1.0"),
+    (lambda d: d.update(version=True), "v2 expected, got bool True"),
+    (lambda d: d.update(version=2.0), "v2 expected, got float 2.0"),
     (lambda d: d.update(seq=True), "expected int"),
     (lambda d: d.update(extra=1), "unknown key str 'extra'"),
     (lambda d: d["pose"].update(z=1.0), "ViewDone.pose: unknown key str 'z'"),

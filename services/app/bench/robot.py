@@ -68,8 +68,9 @@ def _played(recording: Path, odometry: Path, fuse: bool) -> tuple[int, float]:
         while not rig.exhausted:
             frame = rig.capture()
             height, width = frame.depth.shape
-            payload = encode(RGBDFrame(K=frame.K, width=width, height=height, T_world_cam=frame.T_world_cam,
-                                       color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale))
+            payload = encode(RGBDFrame(K=frame.K, width=width, height=height, T_world_cam=frame.T_odom_cam,
+                                       T_odom_cam=frame.T_odom_cam, color=frame.color, depth=frame.depth,
+                                       depth_scale=frame.depth_scale))
             if fusion is not None:
                 fusion.integrate(decode(payload, RGBDFrame))
             count += 1

@@ -22,6 +22,10 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
          segmentation: Annotated[str, typer.Option(
              help="Masks from the segmentation expert's preset (learned: the trained network; classical), "
              "or oracle: the simulator's ground truth through its error model.")] = "learned",
+         odometry_model: Annotated[str, typer.Option(
+             help="The simulated base's odometry: drift (a real base's errors) or perfect.")] = "drift",
+         localisation: Annotated[bool, typer.Option(
+             help="Register frames against the map to correct odometry's drift.")] = True,
          timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a room with every service as its own process; write the recomposition and report.json."""
     from rich.console import Console
@@ -32,7 +36,8 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
 
     console = Console(stderr=True)
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
-                        renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation)
+                        renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation,
+                        odometry_model=odometry_model, localisation=localisation)
     raise_on_termination()  # SIGTERM stops the whole stack, then exits 128 + signal
     try:
         with Live(console=console, refresh_per_second=4, transient=False) as live:
@@ -43,7 +48,7 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
     except (StackError, ValueError) as exc:
         console.print(f"[red]demo failed:[/red] {exc}")
         raise typer.Exit(1) from exc
-    keys = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "n_gt", "n_pred", "wall_s")
+    keys = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "n_gt", "n_pred", "wall_s")
     console.print("  ".join(f"{k} {report[k]:.3g}" if isinstance(report[k], float) else f"{k} {report[k]}"
                             for k in keys if report.get(k) is not None))
     console.print(f"outputs in {out}/: recomposition.json scene.glb topdown.png recording.mcap report.json")

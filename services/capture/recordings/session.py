@@ -1,7 +1,8 @@
 """A session this project recorded: the RGB-D frames of a recorder's ``recording.mcap``.
 
 The recorder keeps every message of a scan as it travelled (services/recorder/recording.py); the
-frames (``sensor/rgbd``) carry their camera pose, so a recorded session replays with no sidecar.
+frames (``sensor/rgbd``) carry their camera pose by the base's odometry (``T_odom_cam``), which
+a replay takes as the recording's pose (and localises afresh), so it needs no sidecar.
 Instance masks a simulated oracle scan recorded are dropped: a replay segments its frames afresh.
 """
 
@@ -39,7 +40,7 @@ class SessionRecording:
                     raise RecordingError(f"{self.path}: frame {count} does not decode: {exc}") from exc
                 count += 1
                 yield RecordedFrame(color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale, K=frame.K,
-                                    timestamp_s=frame.header.stamp, T_world_cam=frame.T_world_cam)
+                                    timestamp_s=frame.header.stamp, T_world_cam=frame.T_odom_cam)
         except RecordingError:
             raise
         except Exception as exc:  # the mcap reader and its decompressors raise many types on a damaged file

@@ -29,6 +29,9 @@ def test_short_demo_writes_every_output_with_valid_metrics(tiny_catalog, tmp_pat
         assert 0.0 <= report[key] <= 1.0, key
     assert report["n_gt"] > 0 and report["DC"] >= 0 and report["TC"] > 0 and 0 < report["SC"] < 8
     assert report["PE"] is None or report["PE"] >= 0
+    # drifting odometry (the default), corrected: never worse than odometry, and close to the truth
+    assert report["odometry"] == "drift" and report["ATE_views"] == report["views"]
+    assert report["ATE_m"] <= report["ATE_odometry_m"] + 0.005 and report["ATE_m"] < 0.1
     recomposition = json.loads((tmp_path / "recomposition.json").read_text())
     assert len(recomposition["layout"]["floor"]) >= 3 and recomposition["objects"]
     scene = trimesh.load(tmp_path / "scene.glb")

@@ -72,8 +72,10 @@ def _watch_capture(stack):
 
 def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, tmp_path):
     spec, path = small_room
-    services = {"capture": {"frames_per_view": 2, "checkpoint_dir": str(tmp_path),
-                            "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast"}}}
+    # perfect odometry: the moves below are checked to the millimetre and millisecond
+    services = {"capture": {"frames_per_view": 2, "checkpoint_dir": str(tmp_path), "frames_while_moving_m": 0.0,
+                            "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast",
+                                    "odometry": {"model": "perfect"}}}}
     deployment = DeploymentConfig(robot="r1", scan="s1", services=services)
     with Stack(deployment, [ServiceSpec("capture")], restart=False) as stack:
         session, bus = _watch_capture(stack)

@@ -25,7 +25,7 @@ K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
 
 def _frame(index: int, pose: np.ndarray) -> RGBDFrame:
     rng = np.random.default_rng(index)
-    frame = RGBDFrame(K=K, width=32, height=24, T_world_cam=pose, color=rng.integers(0, 256, (24, 32, 3), np.uint8),
+    frame = RGBDFrame(K=K, width=32, height=24, T_world_cam=pose, T_odom_cam=pose, color=rng.integers(0, 256, (24, 32, 3), np.uint8),
                       depth=rng.integers(1, 4000, (24, 32), np.uint16), depth_scale=0.001)
     return frame.stamped("robot0", "scan0", index)
 
@@ -54,7 +54,7 @@ def test_a_session_reads_back_exactly(tmp_path):
     for frame, back in zip(written, read, strict=True):
         np.testing.assert_array_equal(back.color, frame.color)
         np.testing.assert_array_equal(back.depth, frame.depth)
-        np.testing.assert_allclose(back.T_world_cam, frame.T_world_cam)
+        np.testing.assert_allclose(back.T_world_cam, frame.T_odom_cam)
         np.testing.assert_allclose(back.K, K)
         assert back.depth_scale == 0.001 and back.timestamp_s == pytest.approx(frame.header.stamp)
 
@@ -157,7 +157,8 @@ def test_the_mount_turns_the_base_pose_into_the_camera_pose(tmp_path):
 @pytest.mark.parametrize(("camera", "base", "what"), [("sim", "none", "simulator is camera and base"),
                                                       ("file", "sim", "simulator is camera and base"),
                                                       ("kinect", "none", "capture.camera"),
-                                                      ("file", "wheels", "capture.base")])
+                                                      ("file", "wheels", "capture.base"),
+                                                      ("ros2", "none", "needs the service's Zenoh session")])
 def test_pairs_that_cannot_work_are_refused(camera, base, what):
     with pytest.raises(ValueError, match=what):
         build_backend(camera, base, SimpleNamespace())

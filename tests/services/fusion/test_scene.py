@@ -61,7 +61,8 @@ def test_scene_state_holds_grid_layout_objects_and_memory(room_scans):
     for obj in state.objects:
         assert obj.version == 1 and obj.n_frames >= 1 and len(obj.points) >= 50
         assert sum(obj.category_scores.values()) == pytest.approx(1.0)
-    expected = sum(o.nbytes for o in fusion.tracker.objects.values()) + fusion.occupancy.nbytes
+    expected = (sum(o.nbytes for o in fusion.tracker.objects.values()) + fusion.occupancy.nbytes
+                + fusion.localiser.nbytes)
     assert state.bytes_held == expected and fusion.iteration == 0
     assert [o.id for o in state.objects] == sorted(o.id for o in state.objects)
 
