@@ -181,6 +181,8 @@ class Localiser:
         """Odometry's path length since the last accepted registration, metres (frame to frame)."""
         self.turned_deg = 0.0
         """Odometry's turning since then, degrees."""
+        self.accepted_frames = 0
+        """Frames whose registration was accepted (not checkpointed: a count of this process's work)."""
 
     def register(self, frame: RGBDFrame) -> Registration:
         """The pose to integrate ``frame`` at; changes nothing until :meth:`commit`."""
@@ -261,6 +263,7 @@ class Localiser:
             self.T_map_odom = registration.T_map_cam @ np.linalg.inv(registration.T_odom_cam)
         if registration.accepted:
             self.driven_m = self.turned_deg = 0.0
+            self.accepted_frames += 1
         elif self.previous is not None:
             step = np.linalg.inv(self.previous) @ registration.T_odom_cam
             self.driven_m += float(np.linalg.norm(step[:3, 3]))

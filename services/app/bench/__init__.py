@@ -19,6 +19,7 @@ BENCHES: dict[str, str] = {
     "retrieval": "services.app.bench.retrieval",
     "segmentation": "services.app.bench.segmentation",
     "robot": "services.app.bench.robot",
+    "localisation": "services.app.bench.localisation",
 }
 """Benchmark name -> module path."""
 
