@@ -7,6 +7,7 @@ resolves the `gpu` profile's services without an engine.
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 import subprocess
@@ -80,10 +81,18 @@ def test_zenoh_configs_load(path):
     assert config.get_json("mode") in ('"client"', '"router"', '"peer"')
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "deploy").rglob("*.yaml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted(p for p in (ROOT / "deploy").rglob("*.yaml") if "calibration" not in p.parts),
+                         ids=lambda p: p.name)
 def test_deployment_configs_load(path):
     deployment = load_deployment(path, env={})
     assert deployment.robot and deployment.scan
+
+
+def test_the_mount_calibration_loads():
+    from services.capture.rig import CameraMount
+
+    mount = CameraMount.load(ROOT / "deploy" / "robot" / "calibration" / "camera_mount.yaml")
+    assert mount.T_base_cam[2, 3] == pytest.approx(1.3) and mount.tilt == pytest.approx(math.radians(15))
 
 
 def test_dockerfile_installs_the_lock_and_system_libraries_with_base_and_torch_as_arguments():

@@ -12,7 +12,7 @@ services:
     # The camera and the base, picked independently (docs/recordings.md): camera sim | realsense |
     # file, base sim | none. A real camera on a base also needs the mount calibration, e.g.
     #   camera: realsense
-    #   mount: deploy/robot/camera_mount.yaml
+    #   mount: deploy/robot/calibration/camera_mount.yaml
     #   realsense: {serial: "123456789012"}
     camera: sim
     base: sim

@@ -32,10 +32,10 @@ RECOMPOSITION_ABLATIONS = ("no-layout", "no-pose-weight", "no-opt", "no-geo")
 NBV_ABLATIONS = ("no-object-points", "no-relation-points", "explicit-relations")
 """Table 4: NBV ablations, real scans (paper §6.5)."""
 
-TABLE2 = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE")
+TABLE2 = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "ARE_deg")
 TABLE3 = ("CA", "PA", "TE", "RE", "SE", "GE")
 TABLE4 = ("DC", "TC", "NBV", "CA", "PA", "PE", "GE")
-LOWER_IS_BETTER = {"DC", "TC", "NBV", "SC", "PE", "TE", "RE", "SE", "GE"}
+LOWER_IS_BETTER = {"DC", "TC", "NBV", "SC", "PE", "TE", "RE", "SE", "GE", "ATE_m", "ATE_odometry_m", "ARE_deg"}
 
 
 @dataclass

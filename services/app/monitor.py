@@ -128,15 +128,27 @@ class ScanMonitor:
 
     def poll(self, timeout_s: float = 0.2) -> bool:
         """Handle one message if any arrives within ``timeout_s``; True once the scan is done."""
-        delivery = self._bus.inbox.get(timeout=timeout_s)
-        if delivery is not None:
-            try:
-                msg = decode(delivery.payload, ROUTES[delivery.route])
-            except MessageError:
-                return self.progress.done is not None
-            if msg.header.scan == self._scan:
-                self.progress.record(msg)
+        self._handle(timeout_s)
         return self.progress.done is not None
+
+    def drain(self, quiet_s: float = 0.5) -> None:
+        """Handle what is still in flight after ScanDone (the last view's correction may trail it),
+        until nothing has come for ``quiet_s``."""
+        while self._handle(quiet_s):
+            pass
+
+    def _handle(self, timeout_s: float) -> bool:
+        """Take one delivery into account if one arrives within ``timeout_s``; whether one did."""
+        delivery = self._bus.inbox.get(timeout=timeout_s)
+        if delivery is None:
+            return False
+        try:
+            msg = decode(delivery.payload, ROUTES[delivery.route])
+        except MessageError:
+            return True
+        if msg.header.scan == self._scan:
+            self.progress.record(msg)
+        return True
 
     def close(self) -> None:
         self._stop.set()

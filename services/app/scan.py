@@ -190,6 +190,7 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
                                  + "\n".join(stack.log_tail(f) for f in stack.failures))
             if time.monotonic() > deadline:
                 raise StackError(f"the scan did not finish within {timeout_s:.0f} s")
+        monitor.drain()
         if on_progress:
             on_progress(monitor.progress)
         _wait_for_outputs(out, since, stack)

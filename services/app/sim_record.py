@@ -1,9 +1,9 @@
 """``recompose sim record``: a demo scan of a simulated room, written as a real RealSense recording.
 
-The views of an ``ours`` scan (``recompose demo``) of the room, as a RealSense recording made by
-pyrealsense2's own software device and recorder (a rosbag2 ``.db3``, what pyrealsense2 2.59
-writes), at 30 fps one view per frame, with the camera's poses from the base's odometry in a TUM
-sidecar. It is the fixture generator for the recording paths, and a way to try ``scan-file``
+The frames of an ``ours`` scan (``recompose demo``) of the room — at each view and on the way —
+as a RealSense recording made by pyrealsense2's own software device and recorder (a rosbag2
+``.db3``, what pyrealsense2 2.59 writes) at 30 fps, with the camera's poses by the base's
+odometry (``T_odom_cam``, drifting like a real base's) in a TUM sidecar. It is the fixture generator for the recording paths, and a way to try ``scan-file``
 without hardware: ``recompose scan-file session.db3 --odometry session.tum``.
 """
 

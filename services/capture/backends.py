@@ -227,9 +227,10 @@ class SimBackend:
 CAMERAS = ("sim", "realsense", "file", "ros2")
 """Cameras by name: the simulator's, a RealSense D435i (services.capture.realsense), a recording
 (services.capture.file_camera), realsense2_camera's topics through Zenoh (services.capture.ros2.camera)."""
-BASES = ("sim", "none", "ros2")
-"""Bases by name: the simulator's, none (a hand-held camera, services.capture.rig.HandHeld), or a
-ROS 2 base through Zenoh (services.capture.ros2.base)."""
+BASES = ("sim", "none", "ros2", "nav2")
+"""Bases by name: the simulator's, none (a hand-held camera, services.capture.rig.HandHeld), a
+ROS 2 base driven by cmd_vel (services.capture.ros2.base), or one whose own Nav2 drives it
+(services.capture.ros2.nav2), both through Zenoh."""
 
 
 def build_backend(camera: str, base: str, config, session=None) -> CaptureBackend:
@@ -244,7 +245,7 @@ def build_backend(camera: str, base: str, config, session=None) -> CaptureBacken
             raise ValueError(f"capture: camera {camera!r} on base {base!r}: the simulator is camera and base "
                              "at once (camera sim needs base sim, and base sim camera sim)")
         return SimBackend(config.sim)
-    if "ros2" in (camera, base) and session is None:
+    if ("ros2" in (camera, base) or base == "nav2") and session is None:
         raise ValueError("capture: a ROS 2 camera or base needs the service's Zenoh session")
     if camera == "realsense" and base == "ros2" and config.ros2_base.obstacle_stop_m > 0:
         raise ValueError("capture: the realsense camera cannot feed depth while the ROS 2 base moves; set "
@@ -282,6 +283,10 @@ def _base(name: str, config, session, camera, mount):
 
     if name == "none":
         return HandHeld()
+    if name == "nav2":
+        from services.capture.ros2.nav2 import Nav2Base
+
+        return Nav2Base(config.nav2, session)  # Nav2's costmaps stop it before obstacles
     from services.capture.ros2.base import Ros2Base
     from services.capture.ros2.camera import Ros2Camera
 

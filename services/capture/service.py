@@ -42,6 +42,7 @@ from services.capture.file_camera import FileCameraConfig
 from services.capture.realsense_config import RealSenseConfig
 from services.capture.ros2.base import Ros2BaseConfig
 from services.capture.ros2.camera import Ros2CameraConfig
+from services.capture.ros2.nav2 import Nav2BaseConfig
 
 
 @dataclass
@@ -52,7 +53,8 @@ class CaptureConfig:
     """The camera: sim, realsense (a D435i, live or a recording played as if live), file (a
     recording's views, with their poses: recompose scan-file) or ros2 (realsense2_camera's topics)."""
     base: str = "sim"
-    """What carries it: sim, none (hand-held: the camera's own pose is the base's) or ros2."""
+    """What carries it: sim, none (hand-held: the camera's own pose is the base's), ros2 (cmd_vel)
+    or nav2 (Nav2 goals)."""
     mount: str = ""
     """Calibration file of the camera's mount on the base (T_base_cam; services.capture.rig.CameraMount);
     needed when the frames carry no pose of their own."""
@@ -73,6 +75,8 @@ class CaptureConfig:
     """realsense2_camera's topics through zenoh-bridge-ros2dds (camera ros2; docs/ros2.md)."""
     ros2_base: Ros2BaseConfig = field(default_factory=Ros2BaseConfig)
     """A ROS 2 base through zenoh-bridge-ros2dds: cmd_vel out, odom in (base ros2; docs/ros2.md)."""
+    nav2: Nav2BaseConfig = field(default_factory=Nav2BaseConfig)
+    """A ROS 2 base driven by its own Nav2 (NavigateToPose goals through the bridge; base nav2)."""
 
 
 def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> list[np.ndarray]:

@@ -250,7 +250,7 @@ class Localiser:
         distance, index = tree.query(moved, distance_upper_bound=self.config.max_correspondence_m[-1])
         matched = np.isfinite(distance)
         if not matched.any():
-            return pose, 0.0, float("inf"), 0.0
+            return pose, 0.0, 0.0, 0.0  # no correspondence: fitness 0 rejects it
         normals = self.map_normals[index[matched]]
         residual = np.einsum("ij,ij->i", moved[matched] - self.map_points[index[matched]], normals)
         rows = jacobian(moved[matched], normals, self.config.planar)

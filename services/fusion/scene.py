@@ -155,7 +155,8 @@ class SceneFusion:
         last = self.localiser.last or Registration(np.eye(4), np.eye(4), accepted=False, reason="no frame")
         return LocalisationCorrection(iteration=iteration, T_map_odom=self.localiser.T_map_odom.copy(),
                                       T_map_cam=last.T_map_cam, T_odom_cam=last.T_odom_cam, accepted=last.accepted,
-                                      fitness=min(1.0, max(0.0, last.fitness)), rmse_m=max(0.0, last.rmse_m),
+                                      fitness=min(1.0, max(0.0, last.fitness)),
+                                      rmse_m=last.rmse_m if np.isfinite(last.rmse_m) else 0.0,
                                       reason=last.reason)
 
     # ------------------------------------------------------------ checkpoints

@@ -24,7 +24,8 @@ def test_scan_file_of_a_recorded_scan_matches_the_demo(tiny_catalog, tmp_path):
     demo = DemoConfig(out=tmp_path / "demo", seed=5, max_views=4, renderer="raycast", catalog=tiny_catalog.root,
                       timeout_s=600)
     recorded = record_session(demo, tmp_path / "session.db3")
-    assert recorded.frames == recorded.demo["views"] and recorded.odometry == tmp_path / "session.tum"
+    # every frame of the scan, those taken on the way included, with the drifting odometry's poses
+    assert recorded.frames > recorded.demo["views"] and recorded.odometry == tmp_path / "session.tum"
     scanned = list(SessionRecording(tmp_path / "demo" / "recording.mcap").frames())
     played = list(RealSensePlayback(recorded.recording).frames())  # pyrealsense2's own playback
     assert len(played) == len(scanned) == recorded.frames
@@ -37,7 +38,7 @@ def test_scan_file_of_a_recorded_scan_matches_the_demo(tiny_catalog, tmp_path):
                                           scene=tmp_path / "demo" / "scene_spec.json", out=tmp_path / "file",
                                           catalog=tiny_catalog.root, timeout_s=600))
     assert report["done_reason"] == "the recording ended"
-    assert report["views"] == recorded.demo["views"]  # the demo's views are its recording's views
+    assert recorded.demo["views"] <= report["views"] <= recorded.frames  # frames 0.4 m apart: most are views
     for key in ("CA", "PA"):
         assert abs(report[key] - recorded.demo[key]) <= 0.1, (key, report[key], recorded.demo[key])
     for name in ("recomposition.json", "scene.glb", "topdown.png", "recording.mcap", "report.json"):
