@@ -22,3 +22,24 @@ def tiny_catalog(tmp_path_factory):
     from sim.catalog import build_catalog
 
     return build_catalog(tmp_path_factory.mktemp("catalog"), variants_per_category=2, progress=False)
+
+
+@pytest.fixture
+def router():
+    """A Zenoh router inside the test process on a free loopback port (no scouting)."""
+    from services.app.launcher import EmbeddedRouter
+
+    router = EmbeddedRouter()
+    yield router
+    router.close()
+
+
+@pytest.fixture
+def client(router):
+    """A client session connected to :func:`router`."""
+    from common.config import TransportConfig
+    from common.transport import open_session
+
+    session = open_session(TransportConfig(connect=[router.endpoint]))
+    yield session
+    session.close()

@@ -6,14 +6,6 @@ import pytest
 
 from common.config import TransportConfig
 from common.transport import open_session
-from services.app.launcher import EmbeddedRouter
-
-
-@pytest.fixture
-def router():
-    router = EmbeddedRouter()
-    yield router
-    router.close()
 
 
 @pytest.fixture

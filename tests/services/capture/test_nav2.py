@@ -15,9 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.config import TransportConfig
 from common.messages import RobotPose
-from common.transport import open_session
 from services.app.launcher import EmbeddedRouter
 from services.capture.ros2.messages import RosMessageError
 from services.capture.ros2.nav2 import (
@@ -107,18 +105,6 @@ def test_config_checks():
 # ---------------------------------------------------------------- over a loopback router
 
 
-@pytest.fixture
-def router():
-    router = EmbeddedRouter()
-    yield router
-    router.close()
-
-
-@pytest.fixture
-def client(router):
-    session = open_session(TransportConfig(connect=[router.endpoint]))
-    yield session
-    session.close()
 
 
 def start_fake_nav2(router: EmbeddedRouter, *options: str):

@@ -21,8 +21,7 @@ from common.config import TransportConfig
 from common.geometry import camera_pose, make_pose, yaw_matrix
 from common.messages import RobotPose
 from common.obb import OBB
-from common.transport import open_session, zenoh_config
-from services.app.launcher import EmbeddedRouter
+from common.transport import zenoh_config
 from services.capture.ros2 import pursuit
 from services.capture.ros2.base import (
     Ros2Base,
@@ -404,18 +403,6 @@ OPTICAL_IN_LINK = np.array([[0.0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0,
 """realsense2_camera's camera_link -> camera_color_optical_frame rotation (optical z = link x)."""
 
 
-@pytest.fixture
-def router():
-    router = EmbeddedRouter()
-    yield router
-    router.close()
-
-
-@pytest.fixture
-def client(router):
-    session = open_session(TransportConfig(connect=[router.endpoint]))
-    yield session
-    session.close()
 
 
 def test_ros2_camera_pairs_images_with_k_and_the_tf_pose(router, client):
