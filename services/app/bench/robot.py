@@ -14,6 +14,10 @@ sidecar of their poses, and once as a ScanNet ``.sens``.
 - ``sens_read_fps``: frames per second read from the ``.sens`` (JPEG colour, zlib depth).
 - ``recording_write_fps``: frames per second written by the RealSense recorder; ``recording_mb``
   is its file size per 100 frames, 10^6 bytes.
+- ``control_hz``, ``goal_error_m``, ``watchdog_stop_ms``: the ``ros2`` base driving the fake ROS 2
+  base process over a loopback Zenoh router (services.capture.ros2.bench): its command rate, the
+  true distance to the goals it reached, and how long the base moves on after its controller is
+  SIGKILLed (its cmd_vel timeout).
 """
 
 from __future__ import annotations
@@ -103,8 +107,10 @@ def run(quick: bool = False) -> dict[str, float | int | str]:
         sens_s = time.perf_counter() - started
     if fused != len(frames) or played != len(frames) or read != len(frames):
         raise RuntimeError(f"wrote {len(frames)} frames, played {fused}/{played}, read {read} from the .sens")
+    from services.capture.ros2.bench import base_figures
+
     return {"playback_fps": round(fused / fused_s, 1), "playback_only_fps": round(played / played_s, 1),
-            "sens_read_fps": round(read / sens_s, 1), "recording_write_fps": round(len(frames) / write_s, 1),
+            **base_figures(quick), "sens_read_fps": round(read / sens_s, 1), "recording_write_fps": round(len(frames) / write_s, 1),
             "recording_mb": round(size / 1e6 * 100 / len(frames), 1), "frames": len(frames),
             "frame_size": f"{frames[0].depth.shape[1]}x{frames[0].depth.shape[0]}",
             "load_average": round(os.getloadavg()[0], 2)}
