@@ -36,7 +36,8 @@ STEP_M = 0.4
 
 def tour(free_space, start: np.ndarray, spacing_m: float) -> list[np.ndarray]:
     """Free grid positions (2,) of the room, each the nearest not yet visited that a straight drive
-    from the last reaches without a collision (sim.robot.RobotFreeSpace), from ``start``."""
+    from the last reaches without a collision (sim.robot.RobotFreeSpace), else the nearest (the
+    drive then stops short at the obstacle, and the tour goes on from there), from ``start``."""
     x0, y0, x1, y1 = free_space.region.bounds
     grid = np.array([[x, y] for x in np.arange(x0 + 0.5, x1, spacing_m) for y in np.arange(y0 + 0.5, y1, spacing_m)])
     todo = list(grid[free_space.is_free(grid)])
@@ -44,9 +45,7 @@ def tour(free_space, start: np.ndarray, spacing_m: float) -> list[np.ndarray]:
     while todo:
         order = np.argsort([np.linalg.norm(p - here) for p in todo])
         reachable = [i for i in order if free_space.is_free(here + np.outer(np.linspace(0, 1, 50), todo[i] - here)).all()]
-        if not reachable:
-            break
-        here = todo.pop(reachable[0])
+        here = todo.pop(reachable[0] if reachable else order[0])
         stops.append(here)
     return stops
 
