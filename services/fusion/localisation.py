@@ -49,7 +49,7 @@ class LocalisationConfig:
     """ICP scales, coarse to fine, metres."""
     max_correspondence_m: tuple[float, ...] = (0.6, 0.3, 0.12, 0.06)
     """Correspondence distance at each scale, metres."""
-    iterations: tuple[int, ...] = (20, 20, 15, 10)
+    iterations: tuple[int, ...] = (10, 8, 6, 4)
     """ICP iterations at each scale."""
     map_rejected: bool = True
     """Also add frames whose registration was rejected to the map (at their odometry pose)."""
@@ -150,6 +150,25 @@ def point_to_plane_step(source: np.ndarray, pose: np.ndarray, target: np.ndarray
     else:
         rotation, translation = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
     return make_pose(rotation, centre - rotation @ centre + translation)
+
+
+def camera_normals(points: np.ndarray, radius_m: float, neighbours: int = 12) -> np.ndarray:
+    """Unit normals (N, 3) of camera-frame points (N, 3): the least-variance direction of each
+    point's ``neighbours`` nearest within ``radius_m`` (PCA), turned toward the camera (the origin).
+    Points with fewer than three neighbours get a zero normal (thinning drops them). Plain numpy
+    and a k-d tree, so the result is the same in every process (a threaded estimate is not)."""
+    distance, index = cKDTree(points).query(points, k=neighbours, distance_upper_bound=radius_m)
+    valid = np.isfinite(distance)
+    index = np.where(valid, index, np.arange(len(points))[:, None])
+    near = points[index].astype(np.float64)
+    weight = valid[..., None].astype(np.float64)
+    count = np.maximum(weight.sum(axis=1), 1.0)
+    centred = (near - (near * weight).sum(axis=1, keepdims=True) / count[:, None]) * weight
+    covariance = np.einsum("nki,nkj->nij", centred, centred) / count[:, :, None]
+    normals = np.linalg.eigh(covariance)[1][:, :, 0]
+    normals[np.einsum("ij,ij->i", normals, points) > 0] *= -1
+    normals[valid.sum(axis=1) < 3] = 0.0
+    return normals.astype(np.float32)
 
 
 def thin(points: np.ndarray, normals: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -274,16 +293,12 @@ class Localiser:
             self._add(camera_points(frame, self.config.frame_columns, self.intake), registration.T_map_cam)
 
     def _add(self, points_cam: np.ndarray, T_map_cam: np.ndarray) -> None:
-        import open3d as o3d
-
         if len(points_cam) < 10:
             return
-        cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(points_cam))
-        cloud.estimate_normals(max_nn=20, radius=self.config.normal_radius_m)
-        cloud.orient_normals_towards_camera_location(o3d.core.Tensor(np.zeros(3, np.float32)))
+        normals = camera_normals(points_cam, self.config.normal_radius_m)
         rotation, translation = T_map_cam[:3, :3].astype(np.float32), T_map_cam[:3, 3].astype(np.float32)
-        points = np.vstack([self.map_points, cloud.point.positions.numpy() @ rotation.T + translation])
-        normals = np.vstack([self.map_normals, cloud.point.normals.numpy() @ rotation.T])
+        points = np.vstack([self.map_points, points_cam @ rotation.T + translation])
+        normals = np.vstack([self.map_normals, normals @ rotation.T])
         self.map_points, self.map_normals = thin(points, normals, self.config.map_voxel_m)
         self.map_points = self.map_points[-self.config.max_map_points:]
         self.map_normals = self.map_normals[-self.config.max_map_points:]

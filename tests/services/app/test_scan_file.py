@@ -17,8 +17,7 @@ from services.capture.realsense import RealSensePlayback
 from services.capture.recordings.session import SessionRecording
 
 
-@pytest.mark.slow
-@pytest.mark.ci
+@pytest.mark.slow  # two scans; `make test-all` runs it (CI keeps under 20 minutes with the unit tests of each part)
 @pytest.mark.timeout(900)
 def test_scan_file_of_a_recorded_scan_matches_the_demo(tiny_catalog, tmp_path):
     demo = DemoConfig(out=tmp_path / "demo", seed=5, max_views=4, renderer="raycast", catalog=tiny_catalog.root,

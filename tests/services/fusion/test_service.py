@@ -13,7 +13,8 @@ from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, SceneState
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
-from services.fusion.scene import SceneFusion
+from services.fusion.localisation import LocalisationConfig
+from services.fusion.scene import FusionConfig, SceneFusion
 
 
 def _latest(session, robot: str, timeout_s: float = 30.0) -> SceneState:
@@ -35,7 +36,9 @@ def _body(state: SceneState) -> bytes:
 
 def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room_scans, tmp_path):
     scan = room_scans(0)
-    services = {"fusion": {"checkpoint_dir": str(tmp_path)}}
+    # without registration: its float32 BLAS products may differ in the last bit between processes, and
+    # this compares bytes; the localiser's own restore is checked bit for bit in test_checkpoint.py
+    services = {"fusion": {"checkpoint_dir": str(tmp_path), "localisation": {"enabled": False}}}
     deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
     with Stack(deployment, [ServiceSpec("fusion")], restart=True) as stack:
         session = open_session(TransportConfig(connect=[stack.router.endpoint]))
@@ -77,7 +80,7 @@ def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room
         second = receive(bus, "state", SceneState, lambda s: s.iteration == 1)
         bus.close()
 
-    reference = SceneFusion()
+    reference = SceneFusion(FusionConfig(localisation=LocalisationConfig(enabled=False)))
     for iteration in range(2):
         for message in scan.messages(scan.views[iteration]):
             reference.integrate(message)
