@@ -60,7 +60,8 @@ class FusionConfig:
     checkpoint_dir: str = ""
     """Checkpoint root; "" = ``$RECOMPOSE_CACHE/state`` or ``~/.cache/recompose/state``."""
     view_wait_s: float = 2.0
-    """How long a ViewDone waits for the last frames of its view (the service), seconds."""
+    """How long a ViewDone waits for the last frames of its view after the latest frame fusion
+    integrated (the service), seconds."""
     segmentation: FusionSegmentationConfig = field(default_factory=FusionSegmentationConfig)
     """Masks from the segmentation expert for frames that carry none (the service)."""
 

@@ -112,6 +112,8 @@ class FusionService(Service):
             self._frames_in_view += 1
         if self._pending is not None and self._last_frame_seq >= self._pending[0].last_seq:
             self.finish_view(self._pending[0])
+        elif self._pending is not None:  # frames are still coming: the wait runs from the latest
+            self._pending = (self._pending[0], time.monotonic() + self.config.view_wait_s)
 
     def on_view(self, view: ViewDone) -> None:
         if view.iteration <= self.fusion.iteration:

@@ -21,9 +21,13 @@ from services.fusion.layout import (
     merge_bands,
     merge_parallel_edges,
 )
-from services.fusion.scene import SceneFusion
+from services.fusion.localisation import LocalisationConfig
+from services.fusion.scene import FusionConfig, SceneFusion
 
 L_ROOM = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 3.0], [3.5, 3.0], [3.5, 5.0], [0.0, 5.0]])
+
+EXACT_POSES = FusionConfig(localisation=LocalisationConfig(enabled=False))
+"""The room scans' poses are exact: what is tested here is not the registration (test_localisation.py)."""
 
 
 def test_neighbouring_edges_within_two_degrees_merge():
@@ -118,7 +122,7 @@ def test_an_empty_grid_gives_an_empty_layout():
 
 
 def fuse(scan, views) -> Layout:
-    fusion = SceneFusion()
+    fusion = SceneFusion(EXACT_POSES)
     for iteration in views:
         for message in scan.messages(scan.views[iteration]):
             fusion.integrate(message)

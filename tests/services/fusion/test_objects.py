@@ -13,8 +13,12 @@ import open3d as o3d
 import pytest
 
 from services.fusion.intake import Detection
+from services.fusion.localisation import LocalisationConfig
 from services.fusion.objects import ObjectConfig, ObjectTracker
-from services.fusion.scene import SceneFusion
+from services.fusion.scene import FusionConfig, SceneFusion
+
+EXACT_POSES = FusionConfig(localisation=LocalisationConfig(enabled=False))
+"""The room scans' poses are exact: what is tested here is not the registration (test_localisation.py)."""
 
 
 def face(lower, upper, axis: int, side: str, step: float = 0.01) -> np.ndarray:
@@ -152,7 +156,7 @@ def test_object_ids_stay_with_their_instances_across_views(room_scans, tiny_cata
     from sim.world import World
 
     scan = room_scans(seed)
-    fusion = SceneFusion()
+    fusion = SceneFusion(EXACT_POSES)
     held: dict[int, int] = {}
     """Instance -> id of the object holding it after the previous view."""
     kept = carried = 0
