@@ -36,8 +36,8 @@ def _body(state: SceneState) -> bytes:
 
 def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room_scans, tmp_path):
     scan = room_scans(0)
-    # without registration: its float32 BLAS products may differ in the last bit between processes, and
-    # this compares bytes; the localiser's own restore is checked bit for bit in test_checkpoint.py
+    # without registration: this compares bytes across two processes, which the registration's
+    # floating-point work does not promise; its restore is checked bit for bit in test_checkpoint.py
     services = {"fusion": {"checkpoint_dir": str(tmp_path), "localisation": {"enabled": False}}}
     deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
     with Stack(deployment, [ServiceSpec("fusion")], restart=True) as stack:
