@@ -23,7 +23,7 @@ import numpy as np
 import zenoh
 
 from common.logs import event
-from common.messages import Odometry, RobotPose
+from common.messages import RobotPose
 from services.capture.backends import Move
 from services.capture.ros2 import pursuit
 from services.capture.ros2.messages import (
@@ -33,6 +33,7 @@ from services.capture.ros2.messages import (
     encode_twist,
     ros_key,
 )
+from services.capture.ros2.odometry import OdometryTracking
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +167,7 @@ def nearest_obstacle_m(depth_m: np.ndarray, K: np.ndarray, T_base_cam: np.ndarra
 # ---------------------------------------------------------------- the base
 
 
-class Ros2Base:
+class Ros2Base(OdometryTracking):
     """The capture rig's ``Base`` over a Zenoh session to a zenoh-bridge-ros2dds (see the module doc).
 
     The session is the caller's (the capture service's); :meth:`close` undeclares what this base
@@ -220,25 +221,11 @@ class Ros2Base:
                           error=str(exc))
             return
         with self._odometry_arrived:
-            if self._latest is not None:
-                self._distance_m += math.hypot(odometry.pose.x - self._latest.pose.x,
-                                               odometry.pose.y - self._latest.pose.y)
-            self._latest, self._received_s = odometry, time.monotonic()
+            self._track(odometry)
+            self._received_s = time.monotonic()
             self._odometry_arrived.notify_all()
 
     # ------------------------------------------------------------ Base protocol
-
-    @property
-    def pose(self) -> RobotPose:
-        """The base's pose in its odometry frame, by its latest odometry."""
-        with self._lock:
-            return self._latest.pose
-
-    @property
-    def odometry(self) -> Odometry:
-        """Path length by the odometry and time spent in moves, since construction."""
-        with self._lock:
-            return Odometry(distance_m=self._distance_m, motion_s=self._motion_s)
 
     def observe_depth(self, depth: np.ndarray, depth_scale: float, K: np.ndarray, T_base_cam: np.ndarray) -> None:
         """The latest depth frame, for the obstacle stop: ``depth`` (H, W) in ``depth_scale`` metres

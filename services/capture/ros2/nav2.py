@@ -47,7 +47,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from common.geometry import matrix_yaw, quat_to_matrix, wrap_angle, yaw_to_quat
 from common.logs import event
-from common.messages import Odometry, RobotPose
+from common.messages import RobotPose
 from services.capture.backends import Move
 from services.capture.ros2.messages import (
     MAX_SMALL_BYTES,
@@ -56,6 +56,7 @@ from services.capture.ros2.messages import (
     decode_odometry,
     ros_key,
 )
+from services.capture.ros2.odometry import OdometryTracking
 
 log = logging.getLogger(__name__)
 
@@ -324,7 +325,7 @@ class Nav2BaseConfig:
             raise ValueError(f"nav2 base distro: expected one of {sorted(NAV2_DISTROS)}, got {self.distro!r}")
 
 
-class Nav2Base:
+class Nav2Base(OdometryTracking):
     """The capture rig's ``Base`` that moves by Nav2 NavigateToPose goals (see the module doc).
 
     ``move`` sends only the LAST waypoint, with ``final_yaw``: Nav2 plans its own path on its
@@ -373,10 +374,7 @@ class Nav2Base:
             self._rejected("odometry", exc)
             return
         with self._lock:
-            if self._latest is not None:
-                self._distance_m += math.hypot(odometry.pose.x - self._latest.pose.x,
-                                               odometry.pose.y - self._latest.pose.y)
-            self._latest = odometry
+            self._track(odometry)
             self._lock.notify_all()
 
     def _on_feedback(self, sample: zenoh.Sample) -> None:
@@ -391,18 +389,6 @@ class Nav2Base:
                 self._feedback = feedback
 
     # ------------------------------------------------------------ Base protocol
-
-    @property
-    def pose(self) -> RobotPose:
-        """The base's pose in its odometry frame, by its latest odometry."""
-        with self._lock:
-            return self._latest.pose
-
-    @property
-    def odometry(self) -> Odometry:
-        """Path length by the odometry and time spent in moves, since construction."""
-        with self._lock:
-            return Odometry(distance_m=self._distance_m, motion_s=self._motion_s)
 
     def move(self, waypoints: np.ndarray, final_yaw: float | None, camera_pitch: float | None) -> Move:
         """Have Nav2 take the base to the last of ``waypoints`` (N, 2, the ``goal_frame``, metres),
