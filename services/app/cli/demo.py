@@ -29,25 +29,15 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
          timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a room with every service as its own process; write the recomposition and report.json."""
     from rich.console import Console
-    from rich.live import Live
 
-    from services.app.launcher import Interrupted, StackError, raise_on_termination
+    from services.app.cli.live_scan import run_live
     from services.app.scan import DemoConfig, run_demo
 
     console = Console(stderr=True)
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
                         renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation,
                         odometry_model=odometry_model, localisation=localisation)
-    raise_on_termination()  # SIGTERM stops the whole stack, then exits 128 + signal
-    try:
-        with Live(console=console, refresh_per_second=4, transient=False) as live:
-            report = run_demo(config, on_progress=lambda p: live.update(p.line()))
-    except Interrupted as exc:
-        console.print(f"[red]demo stopped:[/red] {exc}; every service was stopped")
-        raise typer.Exit(128 + exc.signum) from exc
-    except (StackError, ValueError) as exc:
-        console.print(f"[red]demo failed:[/red] {exc}")
-        raise typer.Exit(1) from exc
+    report = run_live("demo", lambda on_progress: run_demo(config, on_progress=on_progress))
     keys = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "n_gt", "n_pred", "wall_s")
     console.print("  ".join(f"{k} {report[k]:.3g}" if isinstance(report[k], float) else f"{k} {report[k]}"
                             for k in keys if report.get(k) is not None))

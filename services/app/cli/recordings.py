@@ -36,9 +36,8 @@ def scan_file(recording: Annotated[Path, typer.Argument(help="RealSense .bag/.db
               timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 3600.0) -> None:
     """Recompose a recorded room offline: recomposition.json, scene.glb, topdown.png (and report.json)."""
     from rich.console import Console
-    from rich.live import Live
 
-    from services.app.launcher import Interrupted, StackError, raise_on_termination
+    from services.app.cli.live_scan import run_live
     from services.app.scan_file import ScanFileConfig, run_scan_file
     from services.capture.file_camera import FileCameraConfig
     from services.capture.recordings import RecordingError
@@ -48,16 +47,8 @@ def scan_file(recording: Annotated[Path, typer.Argument(help="RealSense .bag/.db
                             segmentation=segmentation, max_views=max_views, timeout_s=timeout_s,
                             camera=FileCameraConfig(view_translation_m=view_translation_m,
                                                     view_rotation_deg=view_rotation_deg))
-    raise_on_termination()
-    try:
-        with Live(console=console, refresh_per_second=4, transient=False) as live:
-            report = run_scan_file(config, on_progress=lambda p: live.update(p.line()))
-    except Interrupted as exc:
-        console.print(f"[red]scan-file stopped:[/red] {exc}; every service was stopped")
-        raise typer.Exit(128 + exc.signum) from exc
-    except (RecordingError, StackError, ValueError) as exc:
-        console.print(f"[red]scan-file failed:[/red] {exc}")
-        raise typer.Exit(1) from exc
+    report = run_live("scan-file", lambda on_progress: run_scan_file(config, on_progress=on_progress),
+                      errors=(RecordingError,))
     console.print(_summary(report))
     console.print(f"outputs in {out}/: recomposition.json scene.glb topdown.png recording.mcap report.json")
     typer.echo(json.dumps({k: report[k] for k in FIGURES if k in report}))
@@ -75,10 +66,7 @@ def record(out: Annotated[Path, typer.Option(help="The RealSense recording to wr
            catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
            timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a simulated room (an `ours` demo) and write its views as a RealSense recording + odometry."""
-    from rich.console import Console
-    from rich.live import Live
-
-    from services.app.launcher import Interrupted, StackError, raise_on_termination
+    from services.app.cli.live_scan import run_live
     from services.app.scan import DemoConfig
     from services.app.sim_record import record_session
 
@@ -87,18 +75,8 @@ def record(out: Annotated[Path, typer.Option(help="The RealSense recording to wr
     demo_out = out.with_name(out.stem + "-demo")
     demo = DemoConfig(out=demo_out, seed=seed or 0, scene=scene, max_views=max_views, renderer=renderer,
                       catalog=catalog, timeout_s=timeout_s)
-    console = Console(stderr=True)
-    raise_on_termination()
-    try:
-        with Live(console=console, refresh_per_second=4, transient=False) as live:
-            result = record_session(demo, out, odometry_out, progress=lambda p: live.update(p.line()))
-    except Interrupted as exc:
-        console.print(f"[red]sim record stopped:[/red] {exc}; every service was stopped")
-        raise typer.Exit(128 + exc.signum) from exc
-    except (StackError, ValueError) as exc:
-        console.print(f"[red]sim record failed:[/red] {exc}")
-        raise typer.Exit(1) from exc
-    typer.echo(f"{result.frames} views -> {result.recording} (odometry {result.odometry}); "
+    result = run_live("sim record", lambda on_progress: record_session(demo, out, odometry_out, progress=on_progress))
+    typer.echo(f"{result.frames} frames -> {result.recording} (odometry {result.odometry}); "
                f"the demo scan's outputs and report.json in {demo_out}/")
     typer.echo(json.dumps({k: result.demo[k] for k in FIGURES if k in result.demo}))
 
