@@ -92,13 +92,12 @@ def prepare_room(config: DemoConfig, out: Path):
 def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out: Path) -> DeploymentConfig:
     """The deployment config every service of this scan reads."""
     from services.planner.methods import METHODS
+    from sim.odometry import MODELS
 
     if config.method not in METHODS or config.method == "recording":
         known = ", ".join(m for m in METHODS if m != "recording")
         raise ValueError(f"unknown method {config.method!r}; known: {known} (recording is scan-file's)")
     method = METHODS[config.method]
-    from sim.odometry import MODELS
-
     if config.odometry_model not in MODELS:
         raise ValueError(f"unknown odometry model {config.odometry_model!r}; known: {', '.join(MODELS)}")
     scan = f"{config.method}-{config.seed}-{int(time.time() * 1000)}"
