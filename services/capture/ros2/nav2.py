@@ -457,6 +457,8 @@ class Nav2Base(OdometryTracking):
             except zenoh.ZError:  # the query ended without a reply
                 reply = "no reply to get_result (the bridge or Nav2 went away?)"
             if reply is not None:
+                if why_cancelled is None and self._stop_requested.is_set():
+                    why_cancelled = "stopped"  # stop() cancelled and Nav2 answered before this loop looked
                 return self._finish(reply, why_cancelled)
             now = time.monotonic()
             if why_cancelled is None and (self._stop_requested.is_set() or now > deadline):
