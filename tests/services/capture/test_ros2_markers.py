@@ -11,8 +11,7 @@ import pytest
 from common.geometry import make_pose, yaw_matrix
 from common.messages import Layout, PlacedObject, Recomposition, Wall
 from common.obb import OBB
-from services.capture.ros2.messages import MARKER_ARRAY, TF_MESSAGE, TYPESTORE, decode_tf
-from services.recorder.ros_markers import (
+from services.capture.ros2.markers import (
     CUBE,
     DELETEALL,
     LINE_LIST,
@@ -22,6 +21,7 @@ from services.recorder.ros_markers import (
     correction_tf,
     recomposition_markers,
 )
+from services.capture.ros2.messages import MARKER_ARRAY, TF_MESSAGE, TYPESTORE, decode_tf
 
 
 def small_recomposition() -> Recomposition:

@@ -5,7 +5,8 @@ CDR of a :class:`~common.messages.Recomposition` (paper §4: the placed objects'
 layout of §4.1), :func:`correction_tf` the tf2_msgs/TFMessage of the ``map -> odom`` correction
 fusion estimates (``T_map_odom``), so RViz and tf2 on the robot see the map the scan is in. The
 bytes are what zenoh-bridge-ros2dds routes to ROS 2 (services.capture.ros2.messages: CDR with its
-4-byte header; Humble's layouts, the same on the wire in Jazzy).
+4-byte header; Humble's layouts, the same on the wire in Jazzy); :mod:`.results` publishes them
+from the capture service.
 """
 
 from __future__ import annotations
