@@ -77,6 +77,22 @@ def _robot_alive(role: str) -> str:
     return f"{keys.ROOT}/{ANY}/alive/{role}"
 
 
+def _ros(*topics: str) -> tuple[str, ...]:
+    """ROS 2 topics as zenoh-bridge-ros2dds carries them, behind a bridge of any namespace
+    (``**/cmd_vel`` matches ``cmd_vel`` and ``bot1/cmd_vel``; see services.capture.ros2.messages.ros_key)."""
+    return tuple(f"**/{topic}" for topic in topics)
+
+
+ROS_TO_CAPTURE = _ros("odom", "e_stop", "tf", "tf_static", "tf_static/**", "camera/**",
+                      "navigate_to_pose/_action/feedback", "navigate_to_pose/_action/status")
+"""What the robot's ROS 2 side publishes for capture, through the bridge (default topic names)."""
+ROS_FROM_CAPTURE = _ros("cmd_vel", "tf", "recompose/markers")
+"""What capture publishes into ROS 2: velocity, the map-to-odometry tf, the recomposition's markers."""
+ROS_ACTIONS = _ros("navigate_to_pose/_action/send_goal", "navigate_to_pose/_action/get_result",
+                   "navigate_to_pose/_action/cancel_goal")
+"""Nav2's NavigateToPose as the bridge serves it: capture queries, the bridge serves."""
+
+
 def _expert(role: str) -> Grant:
     """An expert worker: serves its methods under ``recompose/rpc/<role>/**``, holds its token."""
     return Grant(publishes=(_health(role),), serves=(_rpc(role),), tokens=(_workers_alive(role),))
@@ -88,18 +104,25 @@ def _per_robot(role: str, publishes: tuple[str, ...] = (), **traffic: tuple[str,
 
 
 TRAFFIC: dict[str, Grant] = {
-    "capture": _per_robot("capture", publishes=_topics(keys.RGBD, keys.VIEW, keys.NAV_STATUS),
-                          subscribes=_topics(keys.NAV_GOAL, keys.LOCALISATION)),
+    "capture": _per_robot("capture",
+                          publishes=_topics(keys.RGBD, keys.VIEW, keys.NAV_STATUS, keys.OPERATOR_STATE) + ROS_FROM_CAPTURE,
+                          subscribes=_topics(keys.NAV_GOAL, keys.LOCALISATION, keys.RECOMPOSITION,
+                                             keys.OPERATOR_COMMAND, keys.PLANNER_HEARTBEAT) + ROS_TO_CAPTURE,
+                          queries=ROS_ACTIONS + _ros("tf_static/**"), watches=_ros("tf_static/**")),
     "fusion": _per_robot("fusion", publishes=_topics(keys.FUSION_STATE, keys.LOCALISATION),
                          subscribes=_topics(keys.RGBD, keys.VIEW), serves=_topics(keys.FUSION_STATE),
                          queries=(_rpc("segmentation"),), watches=(_workers_alive("segmentation"),)),
     "planner": _per_robot("planner",
-                          publishes=_topics(keys.NAV_GOAL, keys.RECOMPOSITION, keys.INTEREST, keys.SCAN_DONE),
-                          subscribes=_topics(keys.FUSION_STATE, keys.NAV_STATUS),
+                          publishes=_topics(keys.NAV_GOAL, keys.RECOMPOSITION, keys.INTEREST, keys.SCAN_DONE,
+                                            keys.PLANNER_HEARTBEAT),
+                          subscribes=_topics(keys.FUSION_STATE, keys.NAV_STATUS, keys.OPERATOR_COMMAND),
                           queries=_topics(keys.FUSION_STATE) + (_rpc("perception"), _rpc("retrieval")),
                           watches=(_robot_alive(ANY), _workers_alive("perception"),
                                    _workers_alive("retrieval"))),
     "recorder": _per_robot("recorder", subscribes=_topics("**")),
+    "operator": Grant(publishes=_topics(keys.OPERATOR_COMMAND), subscribes=_topics(keys.OPERATOR_STATE)),
+    "bridge": Grant(publishes=ROS_TO_CAPTURE, subscribes=ROS_FROM_CAPTURE, serves=ROS_ACTIONS,
+                    tokens=_ros("tf_static/**"), queries=_ros("tf_static/**")),
     "segmentation": _expert("segmentation"),
     "perception": _expert("perception"),
     "retrieval": _expert("retrieval"),

@@ -21,13 +21,18 @@ RECOMPOSITION = "recomposition"
 INTEREST = "planner/interest"
 SCAN_DONE = "scan/done"
 LOCALISATION = "localisation/correction"
-CONTROL_TOPICS = frozenset({NAV_GOAL, NAV_STATUS, VIEW, SCAN_DONE, RECOMPOSITION, INTEREST, LOCALISATION})
+OPERATOR_COMMAND = "operator/command"
+OPERATOR_STATE = "operator/state"
+PLANNER_HEARTBEAT = "planner/heartbeat"
+CONTROL_TOPICS = frozenset({NAV_GOAL, NAV_STATUS, VIEW, SCAN_DONE, RECOMPOSITION, INTEREST, LOCALISATION,
+                            OPERATOR_COMMAND, OPERATOR_STATE})
 """The scan loop's control topics: one lost message stalls the scan, so they go reliably and
 ahead of frames (see common.transport.Publisher). The planner's recomposition and interest map
 are among them although large: Zenoh keeps order only within one priority, and the recorder must
 get the last recomposition before the scan-done that follows it."""
 
-TOPICS = (RGBD, VIEW, NAV_GOAL, NAV_STATUS, FUSION_STATE, LOCALISATION, RECOMPOSITION, INTEREST, SCAN_DONE)
+TOPICS = (RGBD, VIEW, NAV_GOAL, NAV_STATUS, FUSION_STATE, LOCALISATION, RECOMPOSITION, INTEREST, SCAN_DONE,
+          OPERATOR_COMMAND, OPERATOR_STATE, PLANNER_HEARTBEAT)
 """Every per-robot topic."""
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")

@@ -58,13 +58,21 @@ TOPIC_TRAFFIC = (
     Traffic(keys.LOCALISATION, messages.LocalisationCorrection, ("fusion",), ("capture", "monitor"),
             "After view k, before its SceneState: capture turns the planner's map-frame goals into odometry-frame ones "
             "with it. Control (as `sensor/view`)."),
-    Traffic(keys.RECOMPOSITION, messages.Recomposition, ("planner",), ("monitor",),
+    Traffic(keys.RECOMPOSITION, messages.Recomposition, ("planner",), ("capture", "monitor"),
             "After scene state k. Control (as `sensor/view`), although large: it must precede the "
-            "`scan/done` that follows it."),
+            "`scan/done` that follows it. Capture turns it into RViz markers on a ROS 2 robot."),
     Traffic(keys.INTEREST, messages.Interest, ("planner",), (),
             "After scene state k, for viewers and the recording. Control (as `sensor/view`)."),
     Traffic(keys.SCAN_DONE, messages.ScanDone, ("planner",), ("monitor",),
             "Once; the recorder then writes the scan's outputs. Control (as `sensor/view`)."),
+    Traffic(keys.OPERATOR_COMMAND, messages.OperatorCommand, ("operator",), ("capture", "planner"),
+            "`recompose scan start|pause|resume|stop`; taken whatever the header's scan id. Control (as "
+            "`sensor/view`)."),
+    Traffic(keys.OPERATOR_STATE, messages.OperatorState, ("capture",), ("operator",),
+            "On every change of the motion gate and in answer to every command. Control (as `sensor/view`)."),
+    Traffic(keys.PLANNER_HEARTBEAT, messages.Heartbeat, ("planner",), ("capture",),
+            "Every 0.1 s from a thread of the planner's own; capture stops a moving base when they stop "
+            "(docs/operator.md). Best effort."),
 )
 """The per-robot topics, in scan-loop order. The recorder records all of them."""
 

@@ -356,6 +356,53 @@ class LocalisationCorrection(Message):
     """Why the registration was rejected, or "" (accepted), or "first view" (nothing to register to)."""
 
 
+# ---------------------------------------------------------------- operator control
+
+
+OPERATOR_COMMANDS = ("start", "pause", "resume", "stop")
+"""``recompose scan start|pause|resume|stop``: let the base move, hold it, let it move again, end the scan."""
+
+
+@message
+class OperatorCommand(Message):
+    """An operator's order to one robot's scan, whatever its scan id (``recompose scan ...``)."""
+
+    command: str = one_of(*OPERATOR_COMMANDS)
+    """start: the base may move (until then it holds, when capture requires a start); pause: stop
+    the base and hold it; resume: move again (also after a released e-stop); stop: stop the base
+    and end the scan (the planner publishes ScanDone)."""
+    reason: str = ""
+    """Who or why, for the logs."""
+    id: str = ""
+    """Chosen by the sender (e.g. a UUID), echoed in the OperatorState that answers it."""
+
+
+@message
+class OperatorState(Message):
+    """Whether capture lets the base move, and why not: published on every change and in answer to
+    every OperatorCommand (the command's acknowledgement)."""
+
+    state: str = one_of("running", "waiting", "paused", "stopped")
+    """running: moves allowed; waiting: held by something else than the operator (no start yet,
+    e-stop, a silent planner); paused; stopped (for good)."""
+    holds: list[str] = field(default_factory=list)
+    """Every reason motion is held now ("not started", "paused", "e-stop", "planner silent",
+    "stopped"); empty when running."""
+    answered: str = ""
+    """The command this state answers ("" when published for a change)."""
+    answered_id: str = ""
+    """That command's ``id``, so the commanding client knows its own answer."""
+
+
+@message
+class Heartbeat(Message):
+    """The planner is alive: published from a thread of its own every ``period_s``; capture stops
+    the base when they stop coming during a move (docs/operator.md)."""
+
+    period_s: float = bounded(0.1, 0.001, 60.0)
+    """Seconds between heartbeats."""
+
+
 @message
 class ScanDone(Message):
     """The scan is over."""

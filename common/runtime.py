@@ -39,7 +39,7 @@ from common import keys
 from common.codec import Message, MessageError, decode, encode
 from common.config import DeploymentConfig
 from common.logs import event
-from common.messages import Health
+from common.messages import Health, Heartbeat
 from common.rpc import RpcCancelled, WorkerPool, reply_error, reply_ok
 from common.rpc_messages import Probe, ProbeReply
 from common.transport import Bus, Delivery, Publisher, open_session
@@ -98,6 +98,7 @@ class Service:
         self._stop = threading.Event()
         self._started = time.monotonic()
         self._publishers: list[Publisher] = []
+        self._beaters: list[threading.Thread] = []
         self._pools: list[WorkerPool] = []
         self._process = psutil.Process()
 
@@ -125,6 +126,32 @@ class Service:
         self._routes[key] = _Route("rpc", method, request_type, handler, any_scan=True)
         self._require_bus().serve(key, key)
 
+    def subscribe_now(self, topic: str, msg_type: type[Message], handler: Callable[[Message], Any], *,
+                      any_scan: bool = False) -> None:
+        """Handle ``msg_type`` messages of this robot's ``topic`` as they arrive, on Zenoh's thread,
+        not in the service loop: for what must act while a loop handler blocks (an e-stop while
+        capture drives). ``handler`` must be quick and thread-safe; bad input is counted, logged
+        and survived as in the loop (a :class:`ServiceFatal` too: it cannot end the loop from here)."""
+        key = keys.topic(self.robot, topic)
+
+        def deliver(sample: Any) -> None:
+            self.counters["received"] += 1
+            try:
+                msg = decode(sample.payload.to_bytes(), msg_type)
+            except MessageError as exc:
+                self.counters["rejected"] += 1
+                event(self.log, logging.WARNING, "rejected message", route=topic, error=str(exc))
+                return
+            if not any_scan and msg.header.scan != self.scan:
+                self.counters["stale"] += 1
+                return
+            try:
+                handler(msg)
+            except Exception as exc:
+                self._failed(exc, f"handler for {topic}")
+
+        self._require_bus().listen(key, deliver)
+
     def subscribe_raw(self, key_expr: str, handler: Callable[[str, bytes], Any], *,
                       capacity: int = 64) -> None:
         """Hand every payload on ``key_expr`` (any wildcard expression) undecoded to
@@ -146,6 +173,18 @@ class Service:
                                                   control=topic in keys.CONTROL_TOPICS)
         self._publishers.append(publisher)
         return publisher
+
+    def beat(self, topic: str, period_s: float) -> None:
+        """Publish a :class:`Heartbeat` on this robot's ``topic`` every ``period_s`` from a thread
+        of its own while the service runs: a long handler in the loop must not look like death,
+        only a dead or cut-off process may fall silent."""
+        publisher = self.publisher(topic)
+
+        def beat_until_stopped() -> None:
+            while not self._stop.wait(period_s):
+                publisher.put(Heartbeat(period_s=period_s))
+
+        self._beaters.append(threading.Thread(target=beat_until_stopped, name=f"{self.name}-beat", daemon=True))
 
     def pool(self, service: str, **kwargs: Any) -> WorkerPool:
         """A caller of the ``service`` worker pool, sharing this service's session."""
@@ -177,6 +216,8 @@ class Service:
         self.bus.alive(keys.robot_alive(self.robot, self.name) if self.per_robot
                        else keys.worker_alive(self.name, self.instance))
         self.on_start()
+        for beater in self._beaters:
+            beater.start()
         event(self.log, logging.INFO, "started", robot=self.robot, scan=self.scan, instance=self.instance)
 
     def _health_instance(self) -> str:
@@ -195,6 +236,10 @@ class Service:
 
     def close(self) -> None:
         """Run ``on_stop``, then undeclare everything and close the session."""
+        self._stop.set()
+        for beater in self._beaters:
+            if beater.is_alive():
+                beater.join()
         try:
             self.on_stop()
         finally:

@@ -219,6 +219,10 @@ class Bus:
         start_pump(subscriber.handler, self.inbox, route,
                    lambda s: Delivery(route, s.payload.to_bytes(), time.monotonic(), key=str(s.key_expr)))
 
+    def listen(self, key: str, callback: Callable[[zenoh.Sample], Any]) -> None:
+        """Call ``callback(sample)`` on Zenoh's thread for every sample on ``key`` (no inbox)."""
+        self._entities.append(self.session.declare_subscriber(key, callback))
+
     def serve(self, key: str, route: Any, *, capacity: int = 64) -> None:
         """Deliver queries on ``key`` to the inbox; the receiver must answer ``delivery.query``."""
         queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))

@@ -7,6 +7,10 @@ An empty path means "capture where you stand" (goal 0). A goal whose iteration w
 executed is ignored. Pose, odometry and the last iteration are checkpointed after every view,
 so a restarted capture resumes where the robot is instead of teleporting it home.
 
+The base moves only through the safety gate (services.capture.safety): an operator's start,
+pause, resume and stop, an e-stop topic and the planner's heartbeat hold it, from their own threads,
+while this loop drives.
+
 Goals come in the planner's map frame and the base drives by its odometry: capture converts them
 with fusion's latest localisation correction (services.capture.map_frame, checkpointed too), and
 reports every pose in both frames (``T_world_cam`` / ``pose``: map estimate; ``T_odom_cam`` /
@@ -27,22 +31,26 @@ from common.config import service_config
 from common.logs import event
 from common.map_frame import MapFrame
 from common.messages import (
+    Heartbeat,
     LocalisationCorrection,
     NavGoal,
     NavStatus,
     Odometry,
+    OperatorCommand,
     RGBDFrame,
     RobotPose,
     ViewDone,
 )
 from common.paths import state_dir
 from common.runtime import Service
-from services.capture.backends import CaptureBackend, CapturedFrame, SimBackendConfig, build_backend
+from services.capture.backends import CaptureBackend, CapturedFrame, Move, SimBackendConfig, build_backend
 from services.capture.file_camera import FileCameraConfig
 from services.capture.realsense_config import RealSenseConfig
 from services.capture.ros2.base import Ros2BaseConfig
 from services.capture.ros2.camera import Ros2CameraConfig
 from services.capture.ros2.nav2 import Nav2BaseConfig
+from services.capture.ros2.results import RosResults, RosResultsConfig
+from services.capture.safety import Safety, SafetyConfig
 
 
 @dataclass
@@ -77,6 +85,12 @@ class CaptureConfig:
     """A ROS 2 base through zenoh-bridge-ros2dds: cmd_vel out, odom in (base ros2; docs/ros2.md)."""
     nav2: Nav2BaseConfig = field(default_factory=Nav2BaseConfig)
     """A ROS 2 base driven by its own Nav2 (NavigateToPose goals through the bridge; base nav2)."""
+    ros2_results: RosResultsConfig = field(default_factory=RosResultsConfig)
+    """The recomposition as RViz markers and map -> odom on tf, published into ROS 2 when the
+    camera or base is a ROS 2 one (docs/ros2.md, "Seeing the scan in RViz")."""
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    """When the base may move: an operator's start, pause and stop, an e-stop topic, the planner's
+    heartbeat (services.capture.safety, docs/operator.md)."""
 
 
 def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> list[np.ndarray]:
@@ -120,6 +134,15 @@ class CaptureService(Service):
         self.views = self.publisher(keys.VIEW)
         self.subscribe(keys.LOCALISATION, LocalisationCorrection, self.on_correction, capacity=4)
         self.subscribe(keys.NAV_GOAL, NavGoal, self.on_goal, capacity=4)
+        self.operator_state = self.publisher(keys.OPERATOR_STATE)
+        self.safety = Safety(self.config.safety, self.config.base, self.bus.session, self.backend.stop,
+                             self.operator_state.put)
+        self.subscribe_now(keys.OPERATOR_COMMAND, OperatorCommand, self.safety.on_command, any_scan=True)
+        self.subscribe_now(keys.PLANNER_HEARTBEAT, Heartbeat, self.safety.on_heartbeat)
+        ros = {self.config.camera, self.config.base} & {"ros2", "nav2"}
+        self.ros_results = (RosResults(self.bus.session, self.robot, self.scan, self.config.ros2_results,
+                                       T_map_odom=self.map.T_map_odom)
+                            if ros and self.config.ros2_results.enabled else None)
 
     def _restore(self) -> None:
         """Resume from the checkpoint; one that cannot be read (truncated, edited, of another
@@ -193,7 +216,7 @@ class CaptureService(Service):
             chunks = resample_path(path, start, self.config.frames_while_moving_m)
             for index, chunk in enumerate(chunks):
                 last = index == len(chunks) - 1
-                move = self.backend.move(chunk, yaw if last else None, goal.camera_pitch)
+                move = self._drive(goal, chunk, yaw if last else None)
                 if not move.reached:
                     reached, detail = False, move.detail
                     break
@@ -214,11 +237,36 @@ class CaptureService(Service):
                                 odometry=self.odometry()))
         self._save()
 
+    def _drive(self, goal: NavGoal, chunk: np.ndarray, yaw: float | None) -> Move:
+        """One leg of ``goal``'s path, through the safety gate: wait while motion is held (saying
+        so in a "moving" NavStatus); a leg a hold cut short is driven again once it is released;
+        an operator's stop (or capture stopping) ends the goal where the base stands."""
+        while True:
+            if self.safety.gate.holds:
+                self._status(goal, "moving", f"held: {', '.join(self.safety.gate.holds)}")
+            if not self.safety.gate.wait_open(lambda: self.stopping):
+                why = "stopped by the operator" if "stopped" in self.safety.gate.holds else "capture stopping"
+                return Move(reached=False, pose=self.backend.pose, detail=why)
+            closures = self.safety.gate.closures
+            self.safety.gate.driving(True)
+            try:
+                move = self.backend.move(chunk, yaw, goal.camera_pitch)
+            finally:
+                self.safety.gate.driving(False)
+            if move.reached or self.safety.gate.closures == closures:
+                return move
+            event(self.log, logging.WARNING, "leg cut short by a hold; driving it again once released",
+                  iteration=goal.iteration, holds=self.safety.gate.holds, detail=move.detail)
+
     def on_stop(self) -> None:
         """Halt the base, checkpoint where it stopped (once a goal ran), release the body."""
         if not hasattr(self, "backend"):  # configure failed before the body existed
             return
         try:
+            if getattr(self, "ros_results", None) is not None:
+                self.ros_results.close()
+            if hasattr(self, "safety"):
+                self.safety.close()
             self.backend.stop()
             if self.last_iteration >= 0:
                 self._save()

@@ -137,6 +137,14 @@ class ScanLoop:
                 self.blocked_points.append(blocked)
             log.warning("goal %d failed (%s); its target is avoided from now on", status.iteration, status.detail)
 
+    def stop(self, reason: str) -> ScanDone | None:
+        """End the scan now, for ``reason`` (an operator's stop): the ScanDone to publish, or None
+        when it had ended already. States that come later are ignored."""
+        if self.done is not None:
+            return None
+        self.done = ScanDone(iterations=self.last_iteration + 1, reason=reason)
+        return self.done
+
     def on_state(self, state: SceneState) -> LoopStep | None:
         """Handle scene state k; None for a state already handled or after the scan ended."""
         if self.done is not None or state.iteration <= self.last_iteration:

@@ -5,7 +5,9 @@ each expert pool are alive, then on every SceneState k publishes Recomposition(k
 and NavGoal(k+1) or ScanDone. On start it first asks fusion for its latest state (a Zenoh query
 on ``fusion/state``), so a restarted planner resumes the scan where it stood instead of sending
 goal 0 again. NavStatus "failed" marks a target to avoid; a goal no NavStatus answers is sent
-again after ``goal_resend_s``. The algorithms live in
+again after ``goal_resend_s``. A heartbeat goes out every ``heartbeat_period_s`` from a thread of
+its own (capture stops a moving base when it falls silent), and an operator's ``recompose scan
+stop`` ends the scan (ScanDone). The algorithms live in
 :mod:`services.planner.loop` and the modules it uses.
 """
 
@@ -24,7 +26,7 @@ from common.catalog import Catalog
 from common.codec import MessageError, decode
 from common.config import service_config
 from common.logs import event
-from common.messages import NavGoal, NavStatus, SceneState
+from common.messages import NavGoal, NavStatus, OperatorCommand, SceneState
 from common.runtime import Service
 from common.transport import alive_now
 from services.planner.loop import LoopStep, ScanLoop, ScanLoopConfig, describe
@@ -47,6 +49,9 @@ class PlannerConfig(ScanLoopConfig):
     """A NavGoal that no NavStatus has answered after this long is sent again, seconds: a goal, or
     its answers, published before their routes existed are otherwise lost for good (capture
     answers a repeat of its last goal by capturing that view again in place)."""
+    heartbeat_period_s: float = 0.1
+    """Seconds between the planner's heartbeats; capture stops a moving base when they stop
+    (capture.safety.planner_timeout_s)."""
 
 
 def catalog_samples(catalog: Catalog, count: int) -> Callable[[str], np.ndarray | None]:
@@ -86,6 +91,8 @@ class PlannerService(Service):
         self.scan_done = self.publisher(keys.SCAN_DONE)
         self.subscribe(keys.FUSION_STATE, SceneState, self.on_state, capacity=4)
         self.subscribe(keys.NAV_STATUS, NavStatus, self.on_status, capacity=64)
+        self.subscribe(keys.OPERATOR_COMMAND, OperatorCommand, self.on_operator, capacity=8, any_scan=True)
+        self.beat(keys.PLANNER_HEARTBEAT, self.config.heartbeat_period_s)
         self.started_scan = False
         self.unanswered: tuple[NavGoal, float] | None = None
         """The last goal sent and when, until a NavStatus of its iteration arrives."""
@@ -120,6 +127,19 @@ class PlannerService(Service):
         if self.unanswered is not None and status.iteration == self.unanswered[0].iteration:
             self.unanswered = None
         self.loop.on_status(status)
+
+    def on_operator(self, command: OperatorCommand) -> None:
+        """An operator's stop ends the scan: ScanDone now, and no goal after it (capture has
+        stopped the base and holds it); the other commands are capture's."""
+        if command.command != "stop":
+            return
+        done = self.loop.stop(f"stopped by the operator{': ' + command.reason if command.reason else ''}")
+        if done is None:
+            return
+        self.unanswered = None
+        self.started_scan = True
+        self.scan_done.put(done)
+        event(self.log, logging.WARNING, "scan done", done=done.reason, views=done.iterations)
 
     def resend_unanswered_goal(self) -> None:
         if self.unanswered is None or time.monotonic() - self.unanswered[1] < self.config.goal_resend_s:

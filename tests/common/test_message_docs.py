@@ -79,12 +79,19 @@ def _declared() -> tuple[dict, dict, set]:
     for path in sorted((ROOT / "services").glob("*/service.py")):
         service = path.parent.name
         for method, args in _self_calls(path):
-            if method == "publisher":
+            if method in ("publisher", "beat"):
                 publishers[_topic(args[0])].add(service)
-            elif method == "subscribe":
+            elif method in ("subscribe", "subscribe_now"):
                 subscribers[_topic(args[0])][service] = args[1].id
             elif method == "serve":
                 served.add((service, args[0].value, args[1].id))
+    if "RosResults(" in (ROOT / "services" / "capture" / "service.py").read_text():  # its own subscribers
+        subscribers[keys.RECOMPOSITION]["capture"] = "Recomposition"
+    operator_cli = (ROOT / "services" / "app" / "operator.py").read_text()
+    if "keys.OPERATOR_COMMAND" in operator_cli:  # `recompose scan ...`, a client, not a service
+        publishers[keys.OPERATOR_COMMAND].add("operator")
+    if "keys.OPERATOR_STATE" in operator_cli:
+        subscribers[keys.OPERATOR_STATE]["operator"] = "OperatorState"
     for method, args in _self_calls(ROOT / "common" / "runtime.py"):
         if method == "serve" and isinstance(args[0], ast.Constant):
             served.add(("*", args[0].value, args[1].id))

@@ -19,6 +19,7 @@ from services.app.cli import (
     demo,
     evaluate,
     healthcheck,
+    operator,
     prepare,
     recordings,
     scene,
@@ -45,6 +46,7 @@ train.register(app)
 certs.register(app)
 segmentation.register(app)
 recordings.register(app)
+operator.register(app)
 
 COMMAND_EXTRAS: dict[str, str] = {"demo": "all", "eval": "all", "bench": "all", "train": "train",
                                   "dataset": "sim", "scene": "sim", "catalog": "mesh", "prepare": "sim",

@@ -183,6 +183,8 @@ class Ros2Base(OdometryTracking):
         self._period_s = 1.0 / config.control_hz
         self._lock = threading.Lock()
         self._odometry_arrived = threading.Condition(self._lock)
+        self._halted = threading.Event()
+        """Set by stop(): a move under way ends at its next control period."""
         self._latest: OdometrySample | None = None
         self._received_s = -math.inf
         self._distance_m = self._motion_s = 0.0
@@ -243,6 +245,7 @@ class Ros2Base(OdometryTracking):
         None: any). ``camera_pitch`` is ignored: the camera's mount is fixed. Stops the base on
         any exception before raising it."""
         started = time.monotonic()
+        self._halted.clear()
         try:
             return self._follow(waypoints, final_yaw)
         except BaseException:
@@ -267,7 +270,9 @@ class Ros2Base(OdometryTracking):
                 obstacle = self._obstacle
             now = time.monotonic()
             failure = None
-            if odometry_age > self.config.odom_timeout_s:
+            if self._halted.is_set():
+                failure = "stopped"
+            elif odometry_age > self.config.odom_timeout_s:
                 failure = f"lost odometry: none on {self.odom_key!r} for {odometry_age:.2f} s"
             elif now > deadline:
                 failure = f"timeout: not there after {self.config.move_timeout_s:.0f} s"
@@ -306,7 +311,9 @@ class Ros2Base(OdometryTracking):
                   "restarted?", odometry=(now.x, now.y), checkpoint=(pose.x, pose.y))
 
     def stop(self) -> None:
-        """Publish zero velocity ``stop_repeats`` times, one control period apart."""
+        """Publish zero velocity ``stop_repeats`` times, one control period apart; a move under way
+        (on another thread) ends, not reached, at its next control period."""
+        self._halted.set()
         for index in range(self.config.stop_repeats):
             if index:
                 time.sleep(self._period_s)

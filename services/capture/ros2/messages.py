@@ -45,9 +45,10 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+BOOL = "std_msgs/msg/Bool"
 
 MAX_SMALL_BYTES = 1 << 16
-"""Largest Twist, Odometry or CameraInfo payload accepted, bytes (an Odometry is ~0.7 kB)."""
+"""Largest Twist, Odometry, CameraInfo or Bool payload accepted, bytes (an Odometry is ~0.7 kB)."""
 MAX_TF_BYTES = 1 << 20
 """Largest TFMessage payload accepted, bytes (~90 bytes per transform)."""
 MAX_IMAGE_BYTES = 64 << 20
@@ -165,6 +166,19 @@ def decode_twist(payload: bytes) -> tuple[float, float]:
     values = (twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y, twist.angular.z)
     _finite(TWIST, "velocity", *values)
     return float(twist.linear.x), float(twist.angular.z)
+
+
+# ---------------------------------------------------------------- Bool (an e-stop)
+
+
+def encode_bool(value: bool) -> bytes:
+    """A std_msgs/Bool (an e-stop button's state: True engaged)."""
+    return _encode(_new(BOOL, data=bool(value)), BOOL)
+
+
+def decode_bool(payload: bytes) -> bool:
+    """The value of a std_msgs/Bool."""
+    return bool(_decode(payload, BOOL, MAX_SMALL_BYTES).data)
 
 
 # ---------------------------------------------------------------- Odometry
