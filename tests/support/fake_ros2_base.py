@@ -2,7 +2,8 @@
 
 It behaves as a base behind zenoh-bridge-ros2dds: it takes geometry_msgs/Twist CDR on
 ``<namespace>/cmd_vel`` and publishes nav_msgs/Odometry CDR on ``<namespace>/odom`` at
-``--odom-hz``. The commanded (v, w) is split into wheel speeds over ``--wheel-base``; each wheel
+``--odom-hz``, and the same pose as tf odom -> base_link on ``<namespace>/tf`` (as
+diff_drive_controller does with ``enable_odom_tf``). The commanded (v, w) is split into wheel speeds over ``--wheel-base``; each wheel
 really moves ``(1 - slip)`` of what it was told (``--slip-left``, ``--slip-right``), while its
 encoder counts what it was told, so the odometry drifts from the truth as a real base's does. A
 command older than ``--cmd-timeout-s`` (0.5 s, ros2_controllers' diff_drive_controller default)
@@ -22,14 +23,17 @@ import threading
 import time
 
 from common.config import TransportConfig
+from common.geometry import make_pose, yaw_matrix
 from common.messages import RobotPose
 from common.transport import open_session
 from services.capture.ros2.bench import TRUE_ODOM_TOPIC
 from services.capture.ros2.messages import (
     OdometrySample,
     RosMessageError,
+    StampedTransform,
     decode_twist,
     encode_odometry,
+    encode_tf,
     ros_key,
 )
 
@@ -105,6 +109,7 @@ def main() -> None:
     try:
         odom = session.declare_publisher(ros_key(args.namespace, "odom"))
         truth = session.declare_publisher(ros_key(args.namespace, TRUE_ODOM_TOPIC))
+        tf = session.declare_publisher(ros_key(args.namespace, "tf"))
         session.declare_subscriber(ros_key(args.namespace, "cmd_vel"), base.on_cmd_vel)
         period = 1.0 / args.odom_hz
         last = tick = time.monotonic()
@@ -118,6 +123,9 @@ def main() -> None:
                                                     angular_rps=commanded[1])))
             truth.put(encode_odometry(OdometrySample(pose=base.true_pose, stamp_s=stamp, linear_mps=true[0],
                                                      angular_rps=true[1])))
+            pose = base.odom_pose
+            tf.put(encode_tf([StampedTransform("odom", "base_link", make_pose(yaw_matrix(pose.yaw), [pose.x, pose.y, 0.0]),
+                                               stamp)]))
     finally:
         session.close()
 
