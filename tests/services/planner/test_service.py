@@ -8,8 +8,8 @@ from pathlib import Path
 from common import keys
 from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
-from common.messages import NavGoal, Recomposition, ScanDone
-from common.transport import Bus, open_session
+from common.messages import Heartbeat, NavGoal, OperatorCommand, Recomposition, ScanDone
+from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
 
 SUPPORT = str(Path(__file__).resolve().parents[2] / "support")
@@ -89,3 +89,38 @@ def test_a_goal_nobody_answered_is_sent_again(tiny_catalog, tmp_path):
     assert "sending it again" in log
     assert sorted(g.iteration for g in seen[keys.NAV_GOAL]) == [0, 0, 1]
     assert seen[keys.SCAN_DONE][0].iterations == 2
+
+
+def test_an_operators_stop_ends_the_scan_with_no_goal_after_it(tiny_catalog, tmp_path):
+    env = _env(tiny_catalog, tmp_path)
+    with Stack(_deployment(tiny_catalog.root), _specs(0.0, {}), restart=False, extra_env=env) as stack:
+        bus = Bus(open_session(TransportConfig(connect=[stack.router.endpoint])), "r1", "s1")
+        for topic in (keys.NAV_GOAL, keys.SCAN_DONE, keys.PLANNER_HEARTBEAT):
+            bus.subscribe(keys.topic("r1", topic), topic, capacity=64)
+        operator = Publisher(bus.session, keys.topic("r1", keys.OPERATOR_COMMAND), "r1", "", control=True)
+        time.sleep(0.5)
+        (tmp_path / "go").touch()
+        goals, done, beats, stopped_at = [], [], [], None
+        deadline = time.monotonic() + 40
+        try:
+            while time.monotonic() < deadline and not (done and time.monotonic() > stopped_at + 1.5):
+                delivery = bus.inbox.get(timeout=0.2)
+                if delivery is None:
+                    continue
+                if delivery.route == keys.PLANNER_HEARTBEAT:
+                    beats.append(decode(delivery.payload, Heartbeat))
+                elif delivery.route == keys.NAV_GOAL:
+                    goals.append((time.monotonic(), decode(delivery.payload, NavGoal)))
+                    if stopped_at is None:  # goal 0 is out: stop the scan now
+                        operator.put(OperatorCommand(command="stop", reason="test"))
+                        stopped_at = time.monotonic()
+                else:
+                    done.append(decode(delivery.payload, ScanDone))
+        finally:
+            bus.close()
+    assert [g.iteration for _, g in goals][:1] == [0]
+    (finished,) = done
+    assert finished.reason == "stopped by the operator: test" and finished.iterations <= 1
+    assert all(at < stopped_at + 0.5 for at, _ in goals), "a goal came after the stop"
+    assert len(beats) >= 10 and all(b.period_s == 0.1 for b in beats)
+    assert [b.header.seq for b in beats] == sorted(b.header.seq for b in beats)
