@@ -14,10 +14,11 @@ sidecar of their poses, and once as a ScanNet ``.sens``.
 - ``sens_read_fps``: frames per second read from the ``.sens`` (JPEG colour, zlib depth).
 - ``recording_write_fps``: frames per second written by the RealSense recorder; ``recording_mb``
   is its file size per 100 frames, 10^6 bytes.
-- ``control_hz``, ``goal_error_m``, ``watchdog_stop_ms``: the ``ros2`` base driving the fake ROS 2
-  base process over a loopback Zenoh router (services.capture.ros2.bench): its command rate, the
-  true distance to the goals it reached, and how long the base moves on after its controller is
-  SIGKILLed (its cmd_vel timeout).
+- ``control_hz``, ``goal_error_m``, ``goal_error_absolute_m``, ``watchdog_stop_ms``: the ``ros2``
+  base driving the fake ROS 2 base process over a loopback Zenoh router
+  (services.capture.ros2.bench): its command rate, the true distance to each goal from where its
+  move truly began, the same with the drift of the earlier moves added up, and how long the base
+  moves on after its controller is SIGKILLed (its cmd_vel timeout).
 """
 
 from __future__ import annotations

@@ -6,8 +6,12 @@ tests/support/fake_ros2_base.py as a process (odometry at 50 Hz, wheels slipping
 default config (obstacle stop off: no camera here).
 
 - ``control_hz``: Twist messages per second seen on cmd_vel while a move runs.
-- ``goal_error_m``: mean distance from the fake base's TRUE position after each move to its goal
-  (odometry drift from the slip included: the controller sees only the odometry).
+- ``goal_error_m``: mean distance, per move, from the fake base's TRUE position after it to where
+  the goal truly was from where the move truly began (the goal carried by the drift the odometry
+  had at the start): what one move misses, its own slip included.
+- ``goal_error_absolute_m``: mean distance from the TRUE position after each move to the goal in
+  the odometry frame: the drift of every earlier move added up, as on a robot without localisation
+  (the scan's localisation corrects it: docs/localisation.md).
 - ``watchdog_stop_ms``: from SIGKILL of a process in the middle of ``Ros2Base.move`` to the first
   odometry reporting zero velocity: the base's cmd_vel timeout, as a robot would stop when its
   controller dies.
@@ -116,14 +120,23 @@ def watchdog_stop_s(endpoint: str, namespace: str, truth: Watch, timeout_s: floa
         child.join(5)
 
 
-def goal_error_m(base: Ros2Base, truth: Watch, goal: tuple[float, float, float]) -> float:
-    """Distance from the fake base's true position to ``goal`` after ``base.move`` to it."""
+def _se2(pose) -> np.ndarray:
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    return np.array([[c, -s, pose.x], [s, c, pose.y], [0.0, 0.0, 1.0]])
+
+
+def goal_errors_m(base: Ros2Base, truth: Watch, goal: tuple[float, float, float]) -> tuple[float, float]:
+    """(per move, absolute) distances from the fake base's true position after ``base.move`` to
+    ``goal`` (see the module docstring)."""
+    drift = _se2(truth.latest().pose) @ np.linalg.inv(_se2(base.pose))  # odometry frame -> true, now
     move = base.move(np.array([goal[:2]]), goal[2], None)
     if not move.reached:
         raise RuntimeError(f"the fake base did not reach {goal}: {move.detail}")
     time.sleep(0.1)  # the true pose after the last zero command
     true: OdometrySample = truth.latest()
-    return math.hypot(true.pose.x - goal[0], true.pose.y - goal[1])
+    carried = drift @ np.array([goal[0], goal[1], 1.0])
+    return (math.hypot(true.pose.x - carried[0], true.pose.y - carried[1]),
+            math.hypot(true.pose.x - goal[0], true.pose.y - goal[1]))
 
 
 def base_figures(quick: bool = False) -> dict[str, float]:
@@ -138,16 +151,18 @@ def base_figures(quick: bool = False) -> dict[str, float]:
         truth = Watch(session, ros_key(namespace, TRUE_ODOM_TOPIC))
         commands = Watch(session, ros_key(namespace, "cmd_vel"), decode=bytes)
         base = Ros2Base(Ros2BaseConfig(namespace=namespace, obstacle_stop_m=0.0), session)
+        truth.first(5.0)
         errors, rates = [], []
         for goal in GOALS[:2] if quick else GOALS:
             started = time.monotonic()
-            errors.append(goal_error_m(base, truth, goal))
+            errors.append(goal_errors_m(base, truth, goal))
             arrivals = [at for at, _ in commands.since(started)]
             rates.append((len(arrivals) - 1) / (arrivals[-1] - arrivals[0]))
         base.close()
         stop_s = watchdog_stop_s(router.endpoint, namespace, truth)
-        return {"control_hz": round(float(np.mean(rates)), 1), "goal_error_m": round(float(np.mean(errors)), 3),
-                "watchdog_stop_ms": round(stop_s * 1000.0, 1)}
+        per_move, absolute = np.mean(errors, axis=0)
+        return {"control_hz": round(float(np.mean(rates)), 1), "goal_error_m": round(float(per_move), 3),
+                "goal_error_absolute_m": round(float(absolute), 3), "watchdog_stop_ms": round(stop_s * 1000.0, 1)}
     finally:
         fake.terminate()
         fake.wait(10)
