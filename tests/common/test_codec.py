@@ -71,6 +71,9 @@ SAMPLES: list = [
     r.RpcError(code="bad_request", detail="empty cloud", worker="w1"),
     m.LocalisationCorrection(iteration=3, T_map_odom=np.eye(4), T_map_cam=np.eye(4), T_odom_cam=np.eye(4),
                              accepted=True, fitness=0.8, rmse_m=0.01),
+    m.OperatorCommand(command="pause", reason="a person in the way", id="4f1c"),
+    m.OperatorState(state="paused", holds=["paused", "planner silent"], answered="pause", answered_id="4f1c"),
+    m.Heartbeat(period_s=0.1),
 ]
 
 
