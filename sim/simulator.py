@@ -158,8 +158,7 @@ class Simulator:
     def render(self) -> SimFrame:
         """A frame from the current camera pose: noisy depth, colour and simulated segmentation."""
         T_world_cam = self.camera_pose
-        view = self.render_view(T_world_cam)
-        depth_m = apply_depth_noise(view.depth_m, self.config.noise, self._noise_rng)
+        view, depth = self.render_rgbd(T_world_cam)
         visible = visible_pixel_counts(view.instance_ids, len(self.world.objects))
         candidates = np.flatnonzero(visible >= max(self.config.segmentation.min_visible_px, 1))
         candidates = candidates[candidates > 0]
@@ -168,10 +167,18 @@ class Simulator:
                               strict=True))
         segmentation = simulate_segmentation(view.instance_ids, self.world.categories, unoccluded,
                                              CONFUSABLE, self.config.segmentation, self._segmentation_rng)
-        return SimFrame(color=view.color, depth=depth_to_uint16(depth_m, self.config.depth_scale),
+        return SimFrame(color=view.color, depth=depth,
                         depth_scale=self.config.depth_scale, K=self.K, T_world_cam=T_world_cam,
                         instance_mask=segmentation.instance_mask, labels=segmentation.labels,
                         gt_instance_ids=view.instance_ids, gt_label_instances=segmentation.detected_instances)
+
+    def render_rgbd(self, T_world_cam: np.ndarray) -> tuple[RenderedView, np.ndarray]:
+        """What the RGB-D camera alone gives from ``T_world_cam`` (4, 4): the renderer's view (its
+        colour is the frame's) and the noisy depth (H, W) uint16 in ``depth_scale`` units, 0 =
+        invalid. No segmentation: a camera driver (the ROS 2 robot) skips its cost."""
+        view = self.render_view(T_world_cam)
+        depth_m = apply_depth_noise(view.depth_m, self.config.noise, self._noise_rng)
+        return view, depth_to_uint16(depth_m, self.config.depth_scale)
 
     def render_view(self, T_world_cam: np.ndarray) -> RenderedView:
         """The configured renderer's noiseless colour, depth (m) and instance ids from any pose."""

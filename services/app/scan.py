@@ -19,7 +19,7 @@ from typing import Any
 
 from common.config import DeploymentConfig, TransportConfig
 from common.scene_spec import SceneSpec
-from services.app.launcher import ServiceSpec, Stack, StackError
+from services.app.launcher import EmbeddedRouter, ServiceSpec, Stack, StackError
 from services.app.monitor import ScanMonitor, ScanProgress
 
 log = logging.getLogger(__name__)
@@ -32,6 +32,9 @@ OUTPUTS = ("recomposition.json", "scene.glb", "topdown.png", "recording.mcap")
 """What the recorder writes into the output directory."""
 TRUTH_LOG = "sim_truth.jsonl"
 """The simulated base's true camera poses, beside the outputs (for the report's ATE only)."""
+ROBOT_BRIDGES = ("none", "ros2")
+"""How capture reaches the simulated robot: it runs the simulator itself, or talks ROS 2 messages
+with the simulator running as its own robot process (services.app.sim_ros2)."""
 
 
 @dataclass
@@ -63,6 +66,10 @@ class DemoConfig:
     """The simulated base's odometry: "drift" (sim.odometry's error model) or "perfect" (the true motion)."""
     localisation: bool = True
     """Fusion registers frames against its map and corrects the drift (False: odometry as it is)."""
+    robot_bridge: str = "none"
+    """How capture reaches the simulated robot (ROBOT_BRIDGES): "none", capture runs the simulator (camera
+    and base sim); "ros2", the simulator is a ROS 2 robot process (``recompose sim ros2``) and capture
+    talks only ROS 2 messages with it (camera ros2, base ros2)."""
     workers: dict[str, int] = field(default_factory=lambda: {"segmentation": 1, "perception": 1, "retrieval": 1})
     """Expert worker processes per pool."""
     services: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -93,6 +100,7 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
     """The deployment config every service of this scan reads."""
     from services.planner.methods import METHODS
     from sim.odometry import MODELS
+    from sim.robot import RobotConfig
 
     if config.method not in METHODS or config.method == "recording":
         known = ", ".join(m for m in METHODS if m != "recording")
@@ -100,18 +108,30 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
     method = METHODS[config.method]
     if config.odometry_model not in MODELS:
         raise ValueError(f"unknown odometry model {config.odometry_model!r}; known: {', '.join(MODELS)}")
+    if config.robot_bridge not in ROBOT_BRIDGES:
+        raise ValueError(f"unknown robot bridge {config.robot_bridge!r}; known: {', '.join(ROBOT_BRIDGES)}")
     scan = f"{config.method}-{config.seed}-{int(time.time() * 1000)}"
     oracle = config.segmentation == ORACLE
+    if oracle and config.robot_bridge != "none":
+        raise ValueError("segmentation oracle needs the simulator's masks, which no ROS 2 robot publishes "
+                         "(robot bridge ros2): use learned or classical")
+    planner = {"method": config.method, "max_views": config.max_views, "catalog": str(catalog_root)}
+    if config.robot_bridge == "ros2":
+        # To capture this is a real base: held until an operator's start (the runner is the operator here),
+        # its camera fixed (Ros2Base ignores a goal's pitch), so the planner looks around at the mount's tilt.
+        body: dict[str, Any] = {"camera": "ros2", "base": "ros2", "safety": {"require_start": False}}
+        planner["nbv"] = {"look_around": {"pitch_deg": RobotConfig().camera_pitch_deg}}
+    else:
+        body = {"sim": {"scene": str(spec_path), "seed": config.seed, "catalog": str(catalog_root),
+                        "renderer": config.renderer, "masks": oracle, "truth_log": str(out / TRUTH_LOG),
+                        "odometry": {"model": config.odometry_model}}}
     services = {
-        "capture": {"checkpoint_dir": str(out / "state"),
-                    "sim": {"scene": str(spec_path), "seed": config.seed, "catalog": str(catalog_root),
-                            "renderer": config.renderer, "masks": oracle, "truth_log": str(out / TRUTH_LOG),
-                            "odometry": {"model": config.odometry_model}}},
+        "capture": {"checkpoint_dir": str(out / "state"), **body},
         "fusion": {"dense": bool(method.dense_fusion), "checkpoint_dir": str(out / "state"),
                    "segmentation": {"enabled": not oracle, "preset": "" if oracle else config.segmentation},
                    "localisation": {"enabled": config.localisation}},
         "retrieval": {"catalog_dir": str(catalog_root)},
-        "planner": {"method": config.method, "max_views": config.max_views, "catalog": str(catalog_root)},
+        "planner": planner,
         "recorder": {"out_dir": str(out), "catalog": str(catalog_root)},
     }
     return DeploymentConfig(robot="robot0", scan=scan, services=merged(services, config.services),
@@ -162,8 +182,11 @@ def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: f
 
 
 def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path, *, listen: str | None,
-              timeout_s: float, on_progress: Callable[[ScanProgress], None] | None = None) -> ScanProgress:
+              timeout_s: float, on_progress: Callable[[ScanProgress], None] | None = None,
+              on_router: Callable[[EmbeddedRouter], None] | None = None) -> ScanProgress:
     """Run one scan's stack until ScanDone and the recorder's outputs; its progress as watched.
+    ``on_router`` is called once the router is up, before any service starts (e.g. to start the
+    simulated ROS 2 robot capture connects to).
 
     Every service is its own process, restarted if it dies (at most three times); the scan fails
     with a StackError when one dies for good, the scan outlives ``timeout_s``, or the recorder
@@ -172,9 +195,14 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
     since = time.time()
     started = time.monotonic()
     monitors: list[ScanMonitor] = []
+
+    def router_up(router: EmbeddedRouter) -> None:
+        monitors.append(ScanMonitor(router.endpoint, deployment.robot, deployment.scan))
+        if on_router is not None:
+            on_router(router)
+
     stack = Stack(deployment, specs, listen=[listen] if listen else None, restart=True, log_dir=out / "logs",
-                  on_router=lambda router: monitors.append(
-                      ScanMonitor(router.endpoint, deployment.robot, deployment.scan)))
+                  on_router=router_up)
     try:
         stack.start()
         monitor = monitors[0]
@@ -200,6 +228,17 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
     return monitor.progress
 
 
+def ros2_robot(config: DemoConfig, catalog_root: Path, spec_path: Path, out: Path):
+    """The simulated room as a ROS 2 robot process (services.app.sim_ros2.RobotProcess), with the
+    demo's seed, renderer and odometry model, its truth log beside the outputs."""
+    from services.app.sim_ros2 import RobotProcess
+
+    arguments = ["--scene", str(spec_path), "--seed", str(config.seed), "--catalog", str(catalog_root),
+                 "--renderer", config.renderer, "--odometry-model", config.odometry_model,
+                 "--truth-log", str(out / TRUTH_LOG)]
+    return RobotProcess(arguments, namespace="", log_path=out / "logs" / "sim-ros2.log")
+
+
 def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None) -> dict[str, Any]:
     """Run one scan end to end; returns the report (also written to ``out/report.json``)."""
     out = Path(config.out)
@@ -207,12 +246,19 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
     (out / TRUTH_LOG).unlink(missing_ok=True)  # a rerun into the same directory starts a new trajectory
     catalog, spec, spec_path = prepare_room(config, out)
     deployment = deployment_for(config, catalog.root, spec_path, out)
+    robot = ros2_robot(config, catalog.root, spec_path, out) if config.robot_bridge == "ros2" else None
     started = time.monotonic()
-    progress = run_stack(deployment, service_specs(config.segmentation, config.workers), out, listen=config.listen, timeout_s=config.timeout_s,
-                         on_progress=on_progress)
+    try:
+        progress = run_stack(deployment, service_specs(config.segmentation, config.workers), out, listen=config.listen,
+                             timeout_s=config.timeout_s, on_progress=on_progress if robot is None else
+                             robot.watching(on_progress), on_router=robot.start if robot is not None else None)
+    finally:
+        if robot is not None:
+            robot.close()
     wall_s = time.monotonic() - started
     report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
               "segmentation": config.segmentation, "odometry": config.odometry_model,
-              "localisation": config.localisation, **score(spec, catalog, out, progress, wall_s)}
+              "localisation": config.localisation, "robot_bridge": config.robot_bridge,
+              **score(spec, catalog, out, progress, wall_s)}
     (out / "report.json").write_text(json.dumps(report, indent=1))
     return report

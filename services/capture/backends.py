@@ -111,6 +111,35 @@ class SimBackendConfig:
     carry no masks, as a real camera's, and fusion asks the segmentation expert."""
 
 
+def open_simulator(config: SimBackendConfig):
+    """The ``sim.simulator.Simulator`` of ``config``'s room (its SceneSpec, or the room generated
+    from its seed in its split), with its renderer, reset with its seed (sensor noise)."""
+    from common.scene_spec import SceneSpec
+    from sim.catalog import open_catalog
+    from sim.rooms import generate_room
+    from sim.simulator import SimConfig, Simulator
+
+    catalog = open_catalog(Path(config.catalog) if config.catalog else None)
+    spec = (SceneSpec.load(config.scene) if config.scene
+            else generate_room(config.seed, catalog, split=config.split))
+    simulator = Simulator(spec, catalog, SimConfig(renderer=config.renderer))
+    simulator.reset(config.seed)
+    return simulator
+
+
+def append_truth(path: Path, T_odom_cam: np.ndarray, T_true_cam: np.ndarray, true_pose: RobotPose,
+                 odom_pose: RobotPose, odom_distance_m: float) -> None:
+    """Append one frame's truth to the truth log ``path`` (JSON lines, sim.trajectory_metrics reads
+    them): its camera pose by odometry and in truth (4, 4), the base's true and odometry poses, and
+    the odometry's path length so far (metres). Scoring only: never published."""
+    line = {"T_odom_cam": np.asarray(T_odom_cam).ravel().tolist(), "T_true_cam": np.asarray(T_true_cam).ravel().tolist(),
+            "pose": [true_pose.x, true_pose.y, true_pose.yaw], "odom_pose": [odom_pose.x, odom_pose.y, odom_pose.yaw],
+            "odom_distance_m": odom_distance_m}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as stream:
+        stream.write(json.dumps(line) + "\n")
+
+
 class SimBackend:
     """The pybullet simulator as a robot (sim.Simulator behind the backend interface).
 
@@ -120,17 +149,9 @@ class SimBackend:
     """
 
     def __init__(self, config: SimBackendConfig):
-        from common.scene_spec import SceneSpec
-        from sim.catalog import open_catalog
         from sim.odometry import DriftingOdometry
-        from sim.rooms import generate_room
-        from sim.simulator import SimConfig, Simulator
 
-        catalog = open_catalog(Path(config.catalog) if config.catalog else None)
-        spec = (SceneSpec.load(config.scene) if config.scene
-                else generate_room(config.seed, catalog, split=config.split))
-        self.simulator = Simulator(spec, catalog, SimConfig(renderer=config.renderer))
-        self.simulator.reset(config.seed)
+        self.simulator = open_simulator(config)
         self.masks = config.masks
         self.drift = DriftingOdometry(config.odometry, config.seed)
         self._odom_pose = self.simulator.robot_pose  # the start pose is known: both frames begin there
@@ -171,13 +192,8 @@ class SimBackend:
                              T_odom_cam=T_odom_cam, instance_mask=frame.instance_mask, labels=frame.labels)
 
     def _log_truth(self, T_odom_cam: np.ndarray, T_true_cam: np.ndarray) -> None:
-        true = self.simulator.robot_pose
-        line = {"T_odom_cam": T_odom_cam.ravel().tolist(), "T_true_cam": T_true_cam.ravel().tolist(),
-                "pose": [true.x, true.y, true.yaw], "odom_pose": [self._odom_pose.x, self._odom_pose.y, self._odom_pose.yaw],
-                "odom_distance_m": self._odom_distance_m}
-        self.truth_log.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.truth_log, "a") as stream:
-            stream.write(json.dumps(line) + "\n")
+        append_truth(self.truth_log, T_odom_cam, T_true_cam, self.simulator.robot_pose, self._odom_pose,
+                     self._odom_distance_m)
 
     def move(self, waypoints: np.ndarray, final_yaw: float | None, camera_pitch: float | None) -> Move:
         from sim.odometry import advance, commanded_legs

@@ -26,6 +26,9 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
              help="The simulated base's odometry: drift (a real base's errors) or perfect.")] = "drift",
          localisation: Annotated[bool, typer.Option(
              help="Register frames against the map to correct odometry's drift.")] = True,
+         robot_bridge: Annotated[str, typer.Option(
+             help="none: capture runs the simulator; ros2: the simulator runs as a ROS 2 robot (recompose sim "
+             "ros2) and capture talks only ROS 2 messages with it.")] = "none",
          timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a room with every service as its own process; write the recomposition and report.json."""
     from rich.console import Console
@@ -36,7 +39,7 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
     console = Console(stderr=True)
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
                         renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation,
-                        odometry_model=odometry_model, localisation=localisation)
+                        odometry_model=odometry_model, localisation=localisation, robot_bridge=robot_bridge)
     report = run_live("demo", lambda on_progress: run_demo(config, on_progress=on_progress))
     keys = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "n_gt", "n_pred", "wall_s")
     console.print("  ".join(f"{k} {report[k]:.3g}" if isinstance(report[k], float) else f"{k} {report[k]}"

@@ -1,4 +1,5 @@
-"""``recompose scan-file`` and ``recompose sim record``: recorded sessions in, CAD scenes out (docs/recordings.md)."""
+"""``recompose scan-file`` and ``recompose sim record``: recorded sessions in, CAD scenes out (docs/recordings.md);
+``recompose sim ros2``: the simulator as a ROS 2 robot (docs/ros2.md)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from typing import Annotated
 
 import typer
 
-sim_app = typer.Typer(no_args_is_help=True, help="The simulator as a sensor: recordings of simulated scans.")
+sim_app = typer.Typer(no_args_is_help=True, help="The simulator as a sensor: recordings of simulated scans, or a "
+                      "ROS 2 robot.")
 
 FIGURES = ("CA", "PA", "PE", "GE", "n_gt", "n_pred", "views", "wall_s")
 """The report's figures printed on the last line."""
@@ -79,6 +81,64 @@ def record(out: Annotated[Path, typer.Option(help="The RealSense recording to wr
     typer.echo(f"{result.frames} frames -> {result.recording} (odometry {result.odometry}); "
                f"the demo scan's outputs and report.json in {demo_out}/")
     typer.echo(json.dumps({k: result.demo[k] for k in FIGURES if k in result.demo}))
+
+
+@sim_app.command("ros2")
+def ros2(seed: Annotated[int, typer.Option(help="Room seed (a generated test-split room); also seeds the depth "
+                                                "noise and the odometry's errors.")] = 0,
+         scene: Annotated[Path | None, typer.Option(help="Simulate this SceneSpec instead.", exists=True,
+                                                    dir_okay=False)] = None,
+         listen: Annotated[str | None, typer.Option(help="Be the router, listening here (as zenoh-bridge-ros2dds "
+                                                         "does; the default: tcp/127.0.0.1:7447).")] = None,
+         connect: Annotated[str | None, typer.Option(help="Connect to this router instead, e.g. "
+                                                          "tcp/127.0.0.1:7447.")] = None,
+         namespace: Annotated[str, typer.Option(help="The bridge namespace every key is under.")] = "",
+         renderer: Annotated[str, typer.Option(help="pybullet (lit RGB) or raycast (faster).")] = "pybullet",
+         odometry_model: Annotated[str, typer.Option(help="The base's odometry: drift (a real base's errors) "
+                                                          "or perfect.")] = "drift",
+         camera_hz: Annotated[float, typer.Option(min=0.1, help="Target camera rate, Hz (slower when the "
+                                                                "renderer cannot keep up).")] = 5.0,
+         truth_log: Annotated[Path | None, typer.Option(help="Append every frame's true camera pose here (JSON "
+                                                             "lines, for scoring; never published).")] = None,
+         catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None) -> None:
+    """Run the simulator as a ROS 2 robot behind zenoh-bridge-ros2dds: cmd_vel in; odom, tf, tf_static and
+    realsense2_camera's colour, aligned depth and camera info out. Stops on SIGTERM or Ctrl-C."""
+    import signal
+    import threading
+
+    from common.config import DEFAULT_ROUTER, TransportConfig
+    from services.app.sim_ros2 import SimRos2Robot, SimRos2RobotConfig
+    from services.capture.backends import SimBackendConfig
+    from sim.odometry import OdometryModelConfig
+
+    if listen is not None and connect is not None:
+        raise typer.BadParameter("give at most one of --listen and --connect")
+    transport = (TransportConfig(mode="client", connect=[connect]) if connect is not None else
+                 TransportConfig(mode="router", connect=[], listen=[listen or DEFAULT_ROUTER]))
+    try:
+        config = SimRos2RobotConfig(
+            sim=SimBackendConfig(scene=str(scene) if scene else None, seed=seed, renderer=renderer,
+                                 catalog=str(catalog) if catalog else None,
+                                 odometry=OdometryModelConfig(model=odometry_model),
+                                 truth_log=str(truth_log) if truth_log else ""),
+            namespace=namespace, camera_hz=camera_hz)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    stopping = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stopping.set())
+    try:
+        robot = SimRos2Robot(config, transport)
+    except ValueError as exc:  # a SceneSpec that does not load, a start pose that collides, a bad endpoint
+        typer.echo(f"sim ros2 failed: {exc}", err=True)
+        raise typer.Exit(1) from exc
+    with robot:
+        where = f"connected to {connect}" if connect is not None else f"listening on {transport.listen[0]}"
+        typer.echo(f"sim ros2: room {robot.simulator.world.spec.name}, {where}, keys under "
+                   f"{namespace or '/'!r}: {', '.join(robot.keys.values())}", err=True)
+        stopping.wait()
+        stats = robot.stats()
+    typer.echo(json.dumps(stats))
 
 
 def register(app: typer.Typer) -> None:
