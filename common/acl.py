@@ -10,7 +10,8 @@ certificate like the workstation's do.
 
 How one grant becomes zenoh rules, seen from the router's face to that process:
 
-- ``publishes``: ingress ``put``; egress ``declare_subscriber`` (so the publisher learns who listens);
+- ``publishes``: ingress ``put``; egress ``declare_subscriber`` (so the publisher learns who listens:
+  its own keys, and the wider subscriptions that cover them, :func:`readers_of`);
 - ``subscribes``: ingress ``declare_subscriber``; egress ``put``;
 - ``queries``: ingress ``query``; egress ``reply`` and ``declare_queryable``;
 - ``serves``: ingress ``declare_queryable`` and ``reply``; egress ``query``;
@@ -26,6 +27,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import zenoh
 
 from common import certs, keys
 from common.certs import Issued
@@ -169,6 +172,22 @@ def check_role(role: str) -> str:
     return role
 
 
+def readers_of(grant: Grant, traffic: dict[str, Grant] = TRAFFIC) -> list[str]:
+    """The subscriptions of every role that may cover what ``grant`` publishes, beyond its own keys.
+
+    A publisher sends only where it knows a subscriber, and the router tells it of a subscription
+    only when the subscription's key lies within the rule's keys. The recorder subscribes to one
+    wildcard, ``recompose/*/**`` (a single subscriber keeps the order of every topic); without it
+    in the publishers' egress rule, a topic nobody else reads (the recomposition, the scan's end)
+    would never leave its publisher. Learning that a subscription exists grants no data: a put is
+    still checked against ``publishes`` on its way in.
+    """
+    published = [zenoh.KeyExpr(k) for k in grant.publishes]
+    wide = {k for other in traffic.values() for k in other.subscribes
+            if k not in grant.publishes and any(zenoh.KeyExpr(k).intersects(p) for p in published)}
+    return sorted(wide)
+
+
 def rules_of(role: str, traffic: dict[str, Grant] = TRAFFIC) -> list[dict[str, Any]]:
     """The zenoh ACL rules of one role (ids ``<role> <kind> <flow>``)."""
     grant = traffic[role]
@@ -178,8 +197,9 @@ def rules_of(role: str, traffic: dict[str, Grant] = TRAFFIC) -> list[dict[str, A
         if not key_exprs:
             continue
         for flow, messages in flows.items():
+            keys_here = key_exprs + readers_of(grant, traffic) if (kind, flow) == ("publishes", "egress") else key_exprs
             rules.append({"id": f"{role} {kind} {flow}", "permission": "allow", "flows": [flow],
-                          "messages": list(messages), "key_exprs": key_exprs})
+                          "messages": list(messages), "key_exprs": keys_here})
     return rules
 
 

@@ -246,6 +246,26 @@ def test_matrix_over_loopback(site, row):
         f"{actor} {action} {key}: expected {'allowed' if allowed else 'denied'}"
 
 
+def test_the_recorders_one_wildcard_hears_topics_nobody_else_reads(site):
+    """A declared publisher sends only where the router told it of a subscriber: the recorder's
+    ``recompose/<r>/**`` must be told to the planner, whose recomposition and scan end only it reads."""
+    n = next(_robots)
+    heard: list[str] = []
+    subscriber = site.session("recorder").declare_subscriber(f"recompose/r{n}/**", lambda s: heard.append(str(s.key_expr)))
+    published = [("planner", "recomposition"), ("planner", "scan/done"), ("capture", "operator/state")]
+    publishers = [site.session(role).declare_publisher(f"recompose/r{n}/{topic}") for role, topic in published]
+    try:
+        def all_heard() -> bool:
+            for publisher in publishers:
+                publisher.put(b"x")
+            return {f"recompose/r{n}/{topic}" for _, topic in published} <= set(heard)
+        assert eventually(all_heard, ALLOWED_WAIT_S)
+    finally:
+        for entity in (*publishers, subscriber):
+            entity.undeclare()
+    assert "recompose/*/**" in acl.readers_of(acl.TRAFFIC["planner"])
+
+
 @pytest.mark.parametrize("identity", [None, "stranger"], ids=["no-certificate", "other-ca"])
 def test_a_client_without_a_certificate_of_the_ca_cannot_connect(site, identity):
     config = site.client_config(identity)
