@@ -18,7 +18,6 @@ from common.codec import MessageError, decode
 from common.messages import OperatorCommand, OperatorState
 from common.transport import Publisher
 
-
 RESEND_S = 1.0
 """A command not answered within this many seconds is sent again (it may have gone out before the
 router knew capture's subscription), seconds."""

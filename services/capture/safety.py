@@ -152,7 +152,8 @@ class Safety:
                  publish_state: Callable[[OperatorState], object]):
         self.require_start, self.planner_timeout_s = config.resolved(base)
         self._publish_state = publish_state
-        self.gate = MotionGate(halt, self._changed, ("not started",) if self.require_start else ())
+        initial = (("not started",) if self.require_start else ()) + (("planner silent",) if self.planner_timeout_s > 0 else ())
+        self.gate = MotionGate(halt, self._changed, initial)  # "planner silent" until its first heartbeat
         self.e_stop_engaged = False
         self.rejected = 0
         self._last_beat: float | None = None
@@ -161,8 +162,6 @@ class Safety:
                             if config.e_stop_key else None)
         self._watchdog = threading.Thread(target=self._watch, name="capture-safety", daemon=True)
         self._watchdog.start()
-        if self.planner_timeout_s > 0:
-            self.gate.hold("planner silent")  # until its first heartbeat
         event(log, logging.INFO, "safety", require_start=self.require_start,
               planner_timeout_s=self.planner_timeout_s, e_stop_key=config.e_stop_key)
 

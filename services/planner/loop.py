@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -95,6 +95,10 @@ class ScanLoop:
         if config.max_views < 1:
             raise ValueError(f"max_views: expected >= 1, got {config.max_views}")
         self.config = config
+        camera, steepest = config.nbv.camera, max(config.nbv.camera.pitch_deg, config.nbv.look_around.pitch_deg)
+        self.navigation = replace(config.navigation, blind_radius_m=max(config.navigation.blind_radius_m,
+                                                                        camera.nearest_floor_m(steepest)))
+        """The navigation settings, the blind ring widened to what the camera cannot see."""
         self.method = method_named(config.method)
         self.strategy = STRATEGIES[self.method.nbv]
         self.recomposer = Recomposer(perception, retrieval, self.method, config.recompose)
@@ -153,7 +157,7 @@ class ScanLoop:
         self.last_iteration = state.iteration
         step = self.recomposer.update(state)
         planning_started, planning_cpu = time.perf_counter(), time.thread_time()
-        navigator = Navigator(state.grid, state.robot_pose, self.config.navigation,
+        navigator = Navigator(state.grid, state.robot_pose, self.navigation,
                               np.array(self.failed_targets).reshape(-1, 2), np.array(self.blocked_points).reshape(-1, 2))
         frontiers = extract_frontiers(state.grid.cells, navigator.frame, self.config.interest.frontier)
         interest = scene_interest(state, step.recomposition, frontiers, self.method, self.config.interest,

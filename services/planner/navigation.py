@@ -41,7 +41,10 @@ class NavigationConfig:
     blind_radius_m: float = 0.5
     """Unknown cells this close to the robot count as free to drive away through, metres: the
     camera, 1.3 m up, never sees the floor right around its own base (fusion frees only the
-    base's disc), and the robot would otherwise be walled in by that ring (ours)."""
+    base's disc), and the robot would otherwise be walled in by that ring (ours). At least; the
+    scan loop widens it to the floor the camera cannot see at its steepest tilt (a fixed mount
+    that cannot tilt for its look-around views sees the floor only from farther away), so the
+    base's own obstacle stop then guards that ring."""
     blocked_radius_m: float = 0.1
     """Where the base was blocked, a disc of this radius just ahead of where it stopped counts as
     an obstacle from then on, metres (an obstacle the camera had not seen: the base drives where it

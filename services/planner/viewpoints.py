@@ -56,6 +56,12 @@ class ViewCameraConfig:
         """Half the horizontal field of view, radians (about 27.5° for the D435i)."""
         return math.atan2(self.width_px / 2, self.fx_px)
 
+    def nearest_floor_m(self, pitch_deg: float) -> float:
+        """How far from the base the floor first shows in the image at tilt ``pitch_deg``, metres
+        (the lower image edge's ray meets the floor; 0 when it looks straight down or beyond)."""
+        lowest = math.radians(pitch_deg) + math.atan2(self.height_px / 2, self.fy_px)
+        return 0.0 if lowest >= math.pi / 2 else self.height_m / math.tan(lowest)
+
 
 @dataclass
 class ViewpointConfig:

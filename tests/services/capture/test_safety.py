@@ -4,7 +4,6 @@ base, commanded by ``recompose scan ...`` and stopped by an e-stop and by its pl
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
 import sys

@@ -11,6 +11,7 @@ from planner_rooms import box_scan, room_grid, room_layout, scene_state
 
 from common.messages import NavStatus, ObjectState, RobotPose
 from common.obb import OBB
+from services.planner.decision import LookAroundConfig, NBVConfig
 from services.planner.loop import ScanLoop, ScanLoopConfig, describe
 
 TABLE = OBB.from_yaw([2.0, 1.5, 0.375], 0.0, [1.2, 0.8, 0.75])
@@ -30,6 +31,12 @@ def _loop(catalog, perception=None, **config):
 def _half_known_state(iteration, robot=RobotPose(0.6, 0.6, 0.0)):
     grid = room_grid(6.0, 4.0, known=lambda xy: xy[:, 0] < 3.0, footprints=(FOOTPRINT,))
     return scene_state(iteration, grid, room_layout(6.0, 4.0), _objects(), robot)
+
+
+def test_a_camera_that_cannot_tilt_widens_the_blind_ring(tiny_catalog):
+    assert _loop(tiny_catalog).navigation.blind_radius_m == 0.5  # the 50 deg look-around sees from 0.44 m
+    fixed = _loop(tiny_catalog, nbv=NBVConfig(look_around=LookAroundConfig(pitch_deg=15.0)))
+    assert fixed.navigation.blind_radius_m == pytest.approx(1.77, abs=0.01)
 
 
 def test_goal_zero_captures_in_place(tiny_catalog):

@@ -28,6 +28,13 @@ def test_the_d435i_half_field_of_view():
     assert math.degrees(CAMERA.half_hfov) == pytest.approx(27.49, abs=0.01)
 
 
+def test_the_nearest_floor_the_camera_sees():
+    # 1.3 m up; the lower image edge is atan(240 / 615) = 21.31 deg below the optical axis
+    assert CAMERA.nearest_floor_m(15.0) == pytest.approx(1.3 / math.tan(math.radians(36.31)), abs=2e-3)  # 1.77 m
+    assert CAMERA.nearest_floor_m(50.0) == pytest.approx(1.3 / math.tan(math.radians(71.31)), abs=2e-3)  # 0.44 m
+    assert CAMERA.nearest_floor_m(70.0) == 0.0  # the lower edge looks straight down or behind
+
+
 def test_frustum_of_a_pitched_camera():
     pose = camera_of(np.zeros(2), 0.0, 0.0, CAMERA)
     assert np.allclose(pose[:3, 3], [0, 0, 1.3])
