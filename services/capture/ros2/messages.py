@@ -17,7 +17,7 @@ publisher and subscription also declares a liveliness token under ``@ros2_lv/<do
 which is how its graph is discovered; and each sample carries an attachment (sequence number,
 source timestamp, source GID). The CDR payload itself is the same.
 
-Decoding uses rosbags' type system (its Humble definitions; the layouts of the six types here are
+Decoding uses rosbags' type system (its Humble definitions; the layouts of the types here are
 the same in Jazzy), and every decoder does bounded work: a payload larger than its type's limit is
 refused before parsing, and sizes, encodings and numbers are checked after. Anything wrong is one
 :class:`RosMessageError` saying what.
@@ -34,7 +34,6 @@ from rosbags.typesys import Stores, get_typestore
 
 from common.geometry import make_pose, matrix_to_quat, matrix_yaw, quat_to_matrix, yaw_to_quat
 from common.messages import RobotPose
-from common.obb import OBB
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 """The message definitions every encoder and decoder here uses."""
@@ -48,13 +47,13 @@ MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 BOOL = "std_msgs/msg/Bool"
 
 MAX_SMALL_BYTES = 1 << 16
-"""Largest Twist, Odometry, CameraInfo or Bool payload accepted, bytes (an Odometry is ~0.7 kB)."""
+"""Largest Twist, Odometry or CameraInfo payload accepted, bytes (an Odometry is ~0.7 kB)."""
+MAX_BOOL_BYTES = 8
+"""Largest Bool payload accepted, bytes (5, padded to the 4-byte alignment at most)."""
 MAX_TF_BYTES = 1 << 20
 """Largest TFMessage payload accepted, bytes (~90 bytes per transform)."""
 MAX_IMAGE_BYTES = 64 << 20
 """Largest Image payload accepted, bytes (a 1280x720 rgb8 image is 2.8 MB)."""
-MAX_MARKERS_BYTES = 16 << 20
-"""Largest MarkerArray payload accepted, bytes."""
 MAX_IMAGE_SIDE = 8192
 """Largest image width or height accepted, pixels."""
 DEPTH_MM = 0.001
@@ -64,8 +63,6 @@ _CHANNELS = {"rgb8": 3, "bgr8": 3}
 """Colour encodings read, with their channels (8 bits each)."""
 _DEPTH_DTYPES = {"16UC1": np.dtype("<u2"), "32FC1": np.dtype("<f4")}
 """Depth encodings read: millimetres as uint16, or metres as float32 (NaN/inf = no depth)."""
-_CUBE, _ADD, _DELETEALL = 1, 0, 3
-"""visualization_msgs/Marker's type CUBE and actions ADD, DELETEALL."""
 
 
 class RosMessageError(ValueError):
@@ -177,8 +174,11 @@ def encode_bool(value: bool) -> bytes:
 
 
 def decode_bool(payload: bytes) -> bool:
-    """The value of a std_msgs/Bool."""
-    return bool(_decode(payload, BOOL, MAX_SMALL_BYTES).data)
+    """The value of a std_msgs/Bool: 4 header bytes, the value byte (0 or 1), at most 3 of padding."""
+    message = _decode(payload, BOOL, MAX_BOOL_BYTES)
+    if payload[4] not in (0, 1):  # rosbags reads any non-zero byte as True; a Bool is 0 or 1
+        raise RosMessageError(f"{BOOL}: value byte {payload[4]}, expected 0 or 1")
+    return bool(message.data)
 
 
 # ---------------------------------------------------------------- Odometry
@@ -427,54 +427,3 @@ def decode_camera_info(payload: bytes) -> Intrinsics:
         raise RosMessageError(f"{CAMERA_INFO}: binning {message.binning_x}x{message.binning_y} is not supported")
     return Intrinsics(K=K, width=width, height=height, stamp_s=_stamp_s(message.header),
                       frame_id=message.header.frame_id, distortion_model=message.distortion_model, D=D)
-
-
-# ---------------------------------------------------------------- MarkerArray
-
-
-def encode_box_markers(boxes: list[OBB], frame_id: str, stamp_s: float, rgba=(0.2, 0.6, 1.0, 0.6),
-                       namespace: str = "recompose") -> bytes:
-    """A visualization_msgs/MarkerArray showing ``boxes`` (e.g. a recomposition's objects) in RViz:
-    a DELETEALL first (the previous boxes go), then one CUBE per box, ids 0..N-1."""
-    header = _header(stamp_s, frame_id)
-    color = _new("std_msgs/msg/ColorRGBA", r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]), a=float(rgba[3]))
-    markers = [_marker(header, namespace, 0, _DELETEALL, np.zeros(3), np.eye(3), np.zeros(3), color)]
-    for index, box in enumerate(boxes):
-        markers.append(_marker(header, namespace, index, _ADD, box.center, quat_to_matrix(box.rotation), box.extents,
-                               color))
-    return _encode(_new(MARKER_ARRAY, markers=markers), MARKER_ARRAY)
-
-
-def _marker(header, namespace: str, marker_id: int, action: int, center, rotation, extents, color):
-    pose = _new("geometry_msgs/msg/Pose", position=_vector("geometry_msgs/msg/Point", *center),
-                orientation=_ros_quat(rotation))
-    return _new("visualization_msgs/msg/Marker", header=header, ns=namespace, id=marker_id, type=_CUBE,
-                action=action, pose=pose, scale=_vector("geometry_msgs/msg/Vector3", *extents), color=color,
-                lifetime=_new("builtin_interfaces/msg/Duration", sec=0, nanosec=0), frame_locked=False,
-                points=[], colors=[], texture_resource="",
-                texture=_new("sensor_msgs/msg/CompressedImage", header=header, format="", data=np.zeros(0, np.uint8)),
-                uv_coordinates=[], text="", mesh_resource="",
-                mesh_file=_new("visualization_msgs/msg/MeshFile", filename="", data=np.zeros(0, np.uint8)),
-                mesh_use_embedded_materials=False)
-
-
-def decode_box_markers(payload: bytes) -> list[OBB]:
-    """The boxes of a MarkerArray's CUBE markers added (DELETEALL markers are skipped; any other
-    marker type or action, a non-positive scale or a bad pose is an error)."""
-    message = _decode(payload, MARKER_ARRAY, MAX_MARKERS_BYTES)
-    boxes = []
-    for marker in message.markers:
-        if marker.action == _DELETEALL:
-            continue
-        if marker.type != _CUBE or marker.action != _ADD:
-            raise RosMessageError(f"{MARKER_ARRAY}: marker {marker.id} is type {marker.type} action {marker.action}, "
-                                  "expected CUBE ADD")
-        position, scale = marker.pose.position, marker.scale
-        _finite(MARKER_ARRAY, f"marker {marker.id} position", position.x, position.y, position.z)
-        if not all(math.isfinite(s) and s > 0 for s in (scale.x, scale.y, scale.z)):
-            raise RosMessageError(f"{MARKER_ARRAY}: marker {marker.id} scale {scale.x, scale.y, scale.z} "
-                                  "is not positive")
-        boxes.append(OBB(center=np.array([position.x, position.y, position.z]),
-                         rotation=_quat_wxyz(marker.pose.orientation, MARKER_ARRAY),
-                         extents=np.array([scale.x, scale.y, scale.z])))
-    return boxes

@@ -20,7 +20,6 @@ from hypothesis import strategies as st
 from common.config import TransportConfig
 from common.geometry import camera_pose, make_pose, yaw_matrix
 from common.messages import RobotPose
-from common.obb import OBB
 from common.transport import zenoh_config
 from services.capture.ros2 import pursuit
 from services.capture.ros2.base import (
@@ -43,14 +42,14 @@ from services.capture.ros2.messages import (
     OdometrySample,
     RosMessageError,
     StampedTransform,
-    decode_box_markers,
+    decode_bool,
     decode_camera_info,
     decode_color,
     decode_depth,
     decode_odometry,
     decode_tf,
     decode_twist,
-    encode_box_markers,
+    encode_bool,
     encode_camera_info,
     encode_image,
     encode_odometry,
@@ -193,25 +192,11 @@ def test_camera_info_gives_k():
     np.testing.assert_array_equal(ours.p.reshape(3, 4)[:, :3], K_640)
 
 
-def test_box_markers_round_trip_through_rosbags():
-    boxes = [OBB.from_yaw([1.0, 2.0, 0.4], math.pi / 2, [0.6, 0.4, 0.8]), OBB.from_yaw([0, 0, 0.5], 0.0, [1, 1, 1])]
-    payload = encode_box_markers(boxes, "odom", 4.0)
-    message = TYPESTORE.deserialize_cdr(payload, "visualization_msgs/msg/MarkerArray")
-    assert [(m.id, m.type, m.action) for m in message.markers] == [(0, 1, 3), (0, 1, 0), (1, 1, 0)]
-    first = message.markers[1]
-    assert (first.scale.x, first.scale.y, first.scale.z) == (0.6, 0.4, 0.8)
-    assert (first.pose.orientation.z, first.pose.orientation.w) == pytest.approx((math.sin(math.pi / 4),
-                                                                                 math.cos(math.pi / 4)))
-    decoded = decode_box_markers(payload)
-    np.testing.assert_allclose(decoded[0].center, boxes[0].center)
-    np.testing.assert_allclose(decoded[0].rotation, boxes[0].rotation, atol=1e-12)
-
-
 # ---------------------------------------------------------------- bad CDR
 
 
 DECODERS = [decode_twist, decode_odometry, decode_tf, decode_color, decode_depth, decode_camera_info,
-            decode_box_markers]
+            decode_bool]
 
 
 @pytest.mark.parametrize("decoder", DECODERS, ids=lambda d: d.__name__)
@@ -262,7 +247,7 @@ VALID = {decode_twist: encode_twist(0.1, 0.2), decode_odometry: rosbags_odometry
          decode_color: encode_image(np.zeros((4, 4, 3), np.uint8), "bgr8", 1.0, "c"),
          decode_depth: encode_image(np.ones((4, 4), np.uint16), "16UC1", 1.0, "c"),
          decode_camera_info: encode_camera_info(Intrinsics(K=K_640, width=640, height=480)),
-         decode_box_markers: encode_box_markers([OBB.from_yaw([0, 0, 0], 0, [1, 1, 1])], "odom", 1.0)}
+         decode_bool: encode_bool(True)}
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
