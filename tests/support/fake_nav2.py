@@ -4,8 +4,8 @@ It serves the keys zenoh-bridge-ros2dds gives a ROS 2 action server (services.ca
 queryables ``<ns>/navigate_to_pose/_action/{send_goal,get_result,cancel_goal}`` and the
 ``feedback`` topic, in the CDR layout of ``--distro``. An accepted goal is driven to in a
 straight line at ``--speed-mps`` then turned to at ``--turn-rps``, the pose published as
-nav_msgs/Odometry on ``<ns>/odom`` and as feedback at ``--hz``; get_result is answered once the
-goal is terminal: SUCCEEDED, ABORTED (error 206, a reason) when the goal lies in the
+nav_msgs/Odometry on ``<ns>/odom`` (with the speed it moved at), as tf odom -> base_link on
+``<ns>/tf`` and as feedback at ``--hz``; get_result is answered once the goal is terminal: SUCCEEDED, ABORTED (error 206, a reason) when the goal lies in the
 ``--forbidden`` rectangle, or CANCELED after a cancel_goal. ``--mute`` takes every query and never
 answers; ``--garbage`` answers every query with bytes that are not CDR. It exits on SIGTERM/SIGINT
 or when its parent dies.
@@ -23,9 +23,17 @@ import threading
 import time
 
 from common.config import TransportConfig
+from common.geometry import make_pose, yaw_matrix
 from common.messages import RobotPose
 from common.transport import open_session
-from services.capture.ros2.messages import OdometrySample, RosMessageError, encode_odometry, ros_key
+from services.capture.ros2.messages import (
+    OdometrySample,
+    RosMessageError,
+    StampedTransform,
+    encode_odometry,
+    encode_tf,
+    ros_key,
+)
 from services.capture.ros2.nav2 import (
     ABORTED,
     CANCELED,
@@ -195,12 +203,15 @@ def main() -> None:
     session = open_session(TransportConfig(mode="client", connect=[args.connect]))
     try:
         odom = session.declare_publisher(ros_key(args.namespace, "odom"))
+        tf = session.declare_publisher(ros_key(args.namespace, "tf"))
         feedback = session.declare_publisher(keys["feedback"])
         session.declare_queryable(keys["send_goal"], server.on_send_goal)
         session.declare_queryable(keys["get_result"], server.on_get_result)
         session.declare_queryable(keys["cancel_goal"], server.on_cancel_goal)
         period = 1.0 / args.hz
-        last = tick = time.monotonic()
+        last = tick = previous_s = time.monotonic()
+        with server.lock:
+            previous = server.pose
         while not stopping.is_set() and os.getppid() == parent:
             tick += period
             stopping.wait(max(0.0, tick - time.monotonic()))
@@ -209,7 +220,14 @@ def main() -> None:
             last, stamp = now, time.time()
             with server.lock:
                 pose = server.pose
-            odom.put(encode_odometry(OdometrySample(pose=pose, stamp_s=stamp)))
+            dt_s = max(now - previous_s, 1e-6)
+            speed_mps = math.hypot(pose.x - previous.x, pose.y - previous.y) / dt_s
+            turn_rps = math.remainder(pose.yaw - previous.yaw, math.tau) / dt_s
+            previous, previous_s = pose, now
+            odom.put(encode_odometry(OdometrySample(pose=pose, stamp_s=stamp, linear_mps=speed_mps,
+                                                    angular_rps=turn_rps)))
+            tf.put(encode_tf([StampedTransform("odom", "base_link", make_pose(yaw_matrix(pose.yaw), [pose.x, pose.y, 0.0]),
+                                               stamp)]))
             if goal_id is not None:
                 feedback.put(server.codec.encode_feedback(
                     NavFeedback(goal_id=goal_id, current_pose=pose, distance_remaining=server.distance_remaining(goal_id),

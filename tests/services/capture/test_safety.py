@@ -37,6 +37,7 @@ from services.capture.service import CaptureService
 
 ROOT = Path(__file__).resolve().parents[3]
 HEARTBEAT = ROOT / "tests" / "support" / "planner_heartbeat.py"
+FAKE_NAV2 = ROOT / "tests" / "support" / "fake_nav2.py"
 NS, ROBOT, SCAN = "bot", "r1", "safety"
 
 
@@ -146,23 +147,30 @@ class CameraFeed:
 
 
 class Robot:
-    """A fake base process, its camera feed, a planner heartbeat process and a capture service in
-    this process (its loop on a thread), with watches on what it says."""
+    """A fake base process (``base`` ros2: the fake differential drive; nav2: the fake Nav2 server),
+    its camera feed, a planner heartbeat process and a capture service in this process (its loop on
+    a thread), with watches on what it says."""
 
-    def __init__(self, endpoint: str, tmp_path: Path):
+    def __init__(self, endpoint: str, tmp_path: Path, base: str = "ros2"):
         self.endpoint = endpoint
-        self.base = start_fake_base(endpoint, NS)
+        if base == "ros2":
+            self.base = start_fake_base(endpoint, NS)
+            truth_topic = TRUE_ODOM_TOPIC
+        else:
+            self.base = subprocess.Popen([sys.executable, str(FAKE_NAV2), "--connect", endpoint, "--namespace", NS,
+                                          "--speed-mps", "0.3", "--distro", "humble"])
+            truth_topic = "odom"  # the fake Nav2 drives exactly where its odometry says
         self.session = open_session(TransportConfig(connect=[endpoint]))
-        self.truth = Watch(self.session, ros_key(NS, TRUE_ODOM_TOPIC))
+        self.truth = Watch(self.session, ros_key(NS, truth_topic))
         self.statuses = Watch(self.session, keys.topic(ROBOT, keys.NAV_STATUS), decode=lambda p: decode(p, NavStatus))
         self.views = Watch(self.session, keys.topic(ROBOT, keys.VIEW), decode=lambda p: decode(p, ViewDone))
         self.camera = CameraFeed(endpoint)
         self.heartbeat = self.start_heartbeat()
         self.goals = Publisher(self.session, keys.topic(ROBOT, keys.NAV_GOAL), ROBOT, SCAN, control=True)
         self.e_stop = self.session.declare_publisher(ros_key(NS, "e_stop"))
-        capture = {"camera": "ros2", "base": "ros2", "checkpoint_dir": str(tmp_path / "state"),
+        capture = {"camera": "ros2", "base": base, "checkpoint_dir": str(tmp_path / "state"),
                    "frames_while_moving_m": 0.0, "ros2_camera": {"namespace": NS},
-                   "ros2_base": {"namespace": NS, "obstacle_stop_m": 0.0},
+                   "ros2_base": {"namespace": NS, "obstacle_stop_m": 0.0}, "nav2": {"namespace": NS},
                    "ros2_results": {"enabled": False}, "safety": {"e_stop_key": ros_key(NS, "e_stop")}}
         deployment = DeploymentConfig(robot=ROBOT, scan=SCAN, transport=TransportConfig(connect=[endpoint]),
                                       services={"capture": capture})
@@ -226,11 +234,14 @@ class Robot:
         self.session.close()
 
 
-@pytest.fixture
-def robot(router, tmp_path):
-    robot = Robot(router.endpoint, tmp_path)
+@pytest.fixture(params=["ros2"])
+def robot(router, tmp_path, request):
+    robot = Robot(router.endpoint, tmp_path, request.param)
     yield robot
     robot.close()
+
+
+both_bases = pytest.mark.parametrize("robot", ["ros2", "nav2"], indirect=True)
 
 
 def test_no_motion_until_started_then_pause_and_resume_finish_the_goal(robot):
@@ -254,6 +265,7 @@ def test_no_motion_until_started_then_pause_and_resume_finish_the_goal(robot):
     assert math.hypot(view.odom_pose.x - 1.0, view.odom_pose.y) < 0.1
 
 
+@both_bases
 def test_the_e_stop_stops_the_base_and_holds_it_until_released_and_resumed(robot):
     robot.command("start")
     robot.goal(1, 2.0)
@@ -272,6 +284,7 @@ def test_the_e_stop_stops_the_base_and_holds_it_until_released_and_resumed(robot
     assert robot.service.safety.rejected == 1
 
 
+@both_bases
 def test_the_base_stops_within_half_a_second_of_the_planners_death(robot):
     robot.command("start")
     robot.goal(1, 3.0)
