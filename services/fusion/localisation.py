@@ -16,7 +16,7 @@ frame-to-frame RGB-D odometry adds nothing the model does not give.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,6 +26,7 @@ from scipy.spatial.transform import Rotation
 from common.geometry import is_rigid, make_pose, yaw_matrix
 from common.map_frame import planar
 from common.messages import RGBDFrame
+from services.fusion import pose_prior
 from services.fusion.intake import IntakeConfig, camera_points
 
 
@@ -51,8 +52,6 @@ class LocalisationConfig:
     """Correspondence distance at each scale, metres."""
     iterations: tuple[int, ...] = (10, 8, 6, 4)
     """ICP iterations at each scale."""
-    map_rejected: bool = True
-    """Also add frames whose registration was rejected to the map (at their odometry pose)."""
     min_fitness: float = 0.4
     """Reject when fewer of the frame's points than this have a map correspondence."""
     max_rmse_m: float = 0.03
@@ -60,17 +59,31 @@ class LocalisationConfig:
     min_information: float = 0.005
     """Reject when the smallest eigenvalue of the per-point information matrix (rotation rows in
     metres at a 1 m lever) is below this: a direction the correspondences do not constrain."""
-    max_jump_m: float = 0.1
-    """Reject a correction that moves more than this from the last accepted one, metres, plus...
-    (odometry cannot have drifted further since then)"""
-    jump_per_m: float = 0.15
-    """... this much per metre driven since (frame to frame: a lower bound of the path)."""
-    max_jump_deg: float = 2.0
-    """Reject a correction that turns more than this from the last accepted one, degrees, plus..."""
-    jump_deg_per_m: float = 4.0
-    """... this much per metre driven since..."""
-    jump_per_turn: float = 0.2
-    """... and this fraction of the angle turned since (frame to frame: turns within a move are not seen)."""
+    odometry_per_m: float = 0.04
+    """Odometry's position error per metre driven, 1σ fraction (the simulated base: 2 % wheel
+    radius, 1 % distance noise; docs/localisation.md), with margin for a real base."""
+    odometry_deg_per_m: float = 1.5
+    """Odometry's heading error per metre driven, degrees, 1σ (simulated: 1°/m)."""
+    odometry_per_turn: float = 0.1
+    """Odometry's heading error per angle turned between frames, 1σ fraction (simulated: 2 %
+    wheelbase, 1 % noise; with margin: turns within a move that cancel out are not seen)."""
+    odometry_floor_m: float = 0.002
+    """Odometry's position error added per frame however little it moved, metres, 1σ."""
+    odometry_floor_deg: float = 2.0
+    """Odometry's heading error added per frame, degrees, 1σ (wide: a turn out and back between two
+    frames is not seen, and a registration's heading, on a lever of metres, is the better one)."""
+    registration_sigma_m: float = 0.01
+    """Effective accuracy of one registration per unit of per-point information, metres: what the
+    map's own errors and correspondence bias leave, not the per-point noise that averages out
+    (the registration's covariance is this squared over the information matrix)."""
+    gate_chi2: float = 16.3
+    """Reject a registration whose squared Mahalanobis distance from odometry's prediction
+    exceeds this (chi-square, 3 degrees of freedom: 99.9 %)."""
+    map_sigma_m: float = 0.03
+    """A frame whose registration was rejected is added to the map only when its pose's position
+    error is below this, metres, 1σ (an error taken into the map stays)."""
+    map_sigma_deg: float = 1.0
+    """... and its heading error below this, degrees, 1σ."""
 
     def __post_init__(self) -> None:
         if not len(self.voxel_sizes_m) == len(self.max_correspondence_m) == len(self.iterations) > 0:
@@ -90,6 +103,8 @@ class Registration:
     rmse_m: float = 0.0
     reason: str = ""
     """Why it was rejected; "first view" when there was no map yet."""
+    covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    """(3, 3) error covariance of ``T_map_cam``'s planar pose (yaw rad, x m, y m; :mod:`services.fusion.pose_prior`)."""
 
 
 def rotation_deg(T: np.ndarray) -> float:
@@ -97,14 +112,15 @@ def rotation_deg(T: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
 
 
-def jacobian(points: np.ndarray, normals: np.ndarray, planar: bool) -> np.ndarray:
+def jacobian(points: np.ndarray, normals: np.ndarray, planar: bool, centre: np.ndarray | None = None) -> np.ndarray:
     """Point-to-plane Jacobian rows of correspondences: (N, 3) for a planar motion (yaw, x, y),
-    (N, 6) for a rigid one (rotation vector, translation), rotating about the points' centroid.
+    (N, 6) for a rigid one (rotation vector, translation), rotating about ``centre`` (3,) (default
+    the points' centroid; the odometry prior's errors turn about the camera).
 
     A correspondence constrains the motion along its target normal ``n``: a translation ``t``
-    moves its residual by ``n . t``, a rotation ``w`` about the centroid by ``n . (w x p)`` for the
-    source point ``p`` relative to the centroid (metres: a 1 m lever weighs as a metre)."""
-    centred = points - points.mean(axis=0)
+    moves its residual by ``n . t``, a rotation ``w`` about the centre by ``n . (w x p)`` for the
+    source point ``p`` relative to the centre (metres: a 1 m lever weighs as a metre)."""
+    centred = points - (points.mean(axis=0) if centre is None else centre)
     if planar:
         swing = normals[:, 1] * centred[:, 0] - normals[:, 0] * centred[:, 1]  # n . (z x p)
         return np.column_stack([swing, normals[:, 0], normals[:, 1]])
@@ -184,143 +200,189 @@ def thin(points: np.ndarray, normals: np.ndarray, voxel_m: float) -> tuple[np.nd
     return mean[keep].astype(np.float32), (direction[keep] / length[keep, None]).astype(np.float32)
 
 
+class PointMap:
+    """Voxel-thinned map points with normals, in the map frame."""
+
+    def __init__(self, voxel_m: float, max_points: int):
+        self.voxel_m, self.max_points = voxel_m, max_points
+        self.points = np.zeros((0, 3), np.float32)
+        self.normals = np.zeros((0, 3), np.float32)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def add(self, points: np.ndarray, normals: np.ndarray) -> None:
+        """Add map-frame points (N, 3) with unit normals (N, 3), thinned with what is there."""
+        thinned = thin(np.vstack([self.points, points]), np.vstack([self.normals, normals]), self.voxel_m)
+        self.points, self.normals = (a[-self.max_points:] for a in thinned)
+
+    def to_state(self) -> dict[str, np.ndarray]:
+        return {"points": self.points, "normals": self.normals}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        points = np.asarray(state["points"], dtype=np.float32).reshape(-1, 3)
+        normals = np.asarray(state["normals"], dtype=np.float32).reshape(-1, 3)
+        if len(points) != len(normals):
+            raise ValueError("checkpoint: the localisation map's points and normals differ in number")
+        self.points, self.normals = points, normals
+
+
 class Localiser:
-    """The point map and the correction of one scan."""
+    """The point map, the correction and its uncertainty of one scan.
+
+    The map holds the frames whose registration was accepted and those odometry alone still
+    places well (:meth:`well_localised`); a frame odometry has carried far from the last
+    registration stays out, so its error does not enter the map and chain into later frames.
+    """
 
     def __init__(self, config: LocalisationConfig, intake: IntakeConfig):
         self.config, self.intake = config, intake
         self.T_map_odom = np.eye(4)
-        self.map_points = np.zeros((0, 3), np.float32)
-        self.map_normals = np.zeros((0, 3), np.float32)
+        self.map = PointMap(config.map_voxel_m, config.max_map_points)
         self.last: Registration | None = None
         """The latest frame's registration."""
         self.previous: np.ndarray | None = None
         """Odometry pose of the frame before."""
-        self.driven_m = 0.0
-        """Odometry's path length since the last accepted registration, metres (frame to frame)."""
-        self.turned_deg = 0.0
-        """Odometry's turning since then, degrees."""
+        self.covariance = np.zeros((3, 3))
+        """Error covariance of the frame before's map pose (planar: yaw rad, x m, y m); zero at the
+        start, whose pose defines the map."""
         self.accepted_frames = 0
         """Frames whose registration was accepted (not checkpointed: a count of this process's work)."""
 
+    def predict(self, T_odom_cam: np.ndarray) -> np.ndarray:
+        """Error covariance (3, 3) of odometry's prediction ``T_map_odom @ T_odom_cam``: the previous
+        frame's, grown by the odometry step to this one (:func:`pose_prior.propagate`)."""
+        if self.previous is None:
+            return self.covariance.copy()
+        step = np.linalg.inv(self.previous) @ T_odom_cam
+        driven_m, turned = float(np.linalg.norm(step[:2, 3])), np.radians(rotation_deg(step))
+        process = np.array([np.radians(self.config.odometry_floor_deg + self.config.odometry_deg_per_m * driven_m)
+                            + self.config.odometry_per_turn * turned,
+                            *(2 * [self.config.odometry_floor_m + self.config.odometry_per_m * driven_m])])
+        displacement = self.T_map_odom[:2, :2] @ (T_odom_cam[:2, 3] - self.previous[:2, 3])
+        return pose_prior.propagate(self.covariance, displacement, process)
+
     def register(self, frame: RGBDFrame) -> Registration:
-        """The pose to integrate ``frame`` at; changes nothing until :meth:`commit`."""
+        """The pose to integrate ``frame`` at; changes nothing until :meth:`commit`.
+
+        Odometry under the current correction predicts it; an ICP registration against the map
+        that passes the quality gates and lies within what both can err (chi-square) corrects it
+        in proportion to their information (:func:`pose_prior.fuse`)."""
         T_odom_cam = np.asarray(frame.T_world_cam if frame.T_odom_cam is None else frame.T_odom_cam, dtype=np.float64)
         guess = self.T_map_odom @ T_odom_cam
-        if not self.config.enabled or not len(self.map_points):
-            return Registration(guess, T_odom_cam, accepted=False, reason="disabled" if not self.config.enabled
-                                else "first view")
+        predicted = self.predict(T_odom_cam)
+        if not self.config.enabled or not len(self.map):
+            return Registration(guess, T_odom_cam, accepted=False, covariance=predicted,
+                                reason="disabled" if not self.config.enabled else "first view")
         points = camera_points(frame, self.config.frame_columns, self.intake)
         if len(points) < 100:
-            return Registration(guess, T_odom_cam, accepted=False, reason=f"{len(points)} valid depth points")
-        found, fitness, rmse, floor = self._icp(points, guess)  # floor: the best-constrained direction's information
+            return Registration(guess, T_odom_cam, accepted=False, covariance=predicted,
+                                reason=f"{len(points)} valid depth points")
+        found, fitness, rmse, best, information = self._icp(points, guess)
         correction = found @ np.linalg.inv(T_odom_cam)
         if self.config.planar:
             correction = planar(correction)
-        # how far the registration moves the camera from where odometry (and the last correction) put it
-        jump = np.linalg.inv(guess) @ correction @ T_odom_cam
-        jump_m = float(np.linalg.norm(jump[:3, 3]))
-        jump_deg = rotation_deg(jump)
-        allowed_m, allowed_deg = self.allowed_jump(T_odom_cam)
+        registered = correction @ T_odom_cam
+        delta = pose_prior.planar_delta(guess, registered)
+        information = information / self.config.registration_sigma_m ** 2
+        floor = self.config.min_information / self.config.registration_sigma_m ** 2
         reason = ""
-        if floor < self.config.min_information:
-            reason = f"degenerate geometry (information {floor:.3f} < {self.config.min_information} in every direction)"
+        if best < self.config.min_information:
+            reason = f"degenerate geometry (information {best:.3f} < {self.config.min_information} in every direction)"
         elif fitness < self.config.min_fitness:
             reason = f"fitness {fitness:.2f} < {self.config.min_fitness}"
         elif rmse > self.config.max_rmse_m:
             reason = f"rmse {rmse * 100:.1f} cm > {self.config.max_rmse_m * 100:.1f} cm"
-        if not reason and (jump_m > allowed_m or jump_deg > allowed_deg):
-            reason = (f"jump of {jump_m:.2f} m, {jump_deg:.1f}° beyond odometry's possible drift "
-                      f"({allowed_m:.2f} m, {allowed_deg:.1f}°)")
+        elif (distance_sq := pose_prior.mahalanobis_sq(predicted, information, delta, floor)) > self.config.gate_chi2:
+            reason = (f"jump of {np.linalg.norm(delta[1:]):.2f} m, {np.degrees(abs(delta[0])):.1f}° is "
+                      f"{np.sqrt(distance_sq):.1f}σ from odometry's prediction (gate {np.sqrt(self.config.gate_chi2):.1f}σ)")
         if reason:
-            return Registration(guess, T_odom_cam, accepted=False, fitness=fitness, rmse_m=rmse, reason=reason)
-        return Registration(correction @ T_odom_cam, T_odom_cam, accepted=True, fitness=fitness, rmse_m=rmse)
+            return Registration(guess, T_odom_cam, accepted=False, fitness=fitness, rmse_m=rmse, reason=reason,
+                                covariance=predicted)
+        fused, covariance = pose_prior.fuse(predicted, information, delta)
+        # the registration moved back by what the prior keeps of its correction (off-plane parts untouched)
+        T_map_cam = pose_prior.apply_delta(registered, fused - delta)
+        return Registration(T_map_cam, T_odom_cam, accepted=True, fitness=fitness, rmse_m=rmse, covariance=covariance)
 
-    def allowed_jump(self, T_odom_cam: np.ndarray) -> tuple[float, float]:
-        """How far (m, degrees) odometry may have drifted from the last accepted registration to
-        the frame at ``T_odom_cam``."""
-        driven_m, turned_deg = self.driven_m, self.turned_deg
-        if self.previous is not None:
-            step = np.linalg.inv(self.previous) @ T_odom_cam
-            driven_m += float(np.linalg.norm(step[:3, 3]))
-            turned_deg += rotation_deg(step)
-        return (self.config.max_jump_m + self.config.jump_per_m * driven_m,
-                self.config.max_jump_deg + self.config.jump_deg_per_m * driven_m + self.config.jump_per_turn * turned_deg)
-
-    def _icp(self, points: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    def _icp(self, points: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float, float, float, np.ndarray]:
         """Point-to-plane ICP of camera-frame ``points`` onto the map from ``guess``, coarse to fine:
-        (T_map_cam, fitness, rmse, largest information eigenvalue) at the finest scale."""
+        (T_map_cam, fitness, rmse, largest information eigenvalue about the correspondences' centroid,
+        planar information matrix (3, 3) about the camera) at the finest scale."""
         pose = guess.copy()
         for voxel, reach, iterations in zip(self.config.voxel_sizes_m, self.config.max_correspondence_m,
                                             self.config.iterations, strict=True):
             source = thin(points, np.ones_like(points), voxel)[0]
-            target, normals = thin(self.map_points, self.map_normals, voxel)
-            tree = cKDTree(target)
+            target_points, target_normals = thin(self.map.points, self.map.normals, voxel)
+            tree = cKDTree(target_points)
             for _ in range(iterations):
-                step = point_to_plane_step(source, pose, target, normals, tree, reach, self.config.planar,
-                                           self.config.min_information)
+                step = point_to_plane_step(source, pose, target_points, target_normals, tree, reach,
+                                           self.config.planar, self.config.min_information)
                 if step is None:
                     break
                 pose = step @ pose
                 if np.linalg.norm(step[:3, 3]) < 1e-5 and abs(np.trace(step[:3, :3]) - 3) < 1e-9:
                     break
-        tree = cKDTree(self.map_points)
+        tree = cKDTree(self.map.points)
         moved = points @ pose[:3, :3].T + pose[:3, 3]
         distance, index = tree.query(moved, distance_upper_bound=self.config.max_correspondence_m[-1])
         matched = np.isfinite(distance)
-        if not matched.any():
-            return pose, 0.0, 0.0, 0.0  # no correspondence: fitness 0 rejects it
-        normals = self.map_normals[index[matched]]
-        residual = np.einsum("ij,ij->i", moved[matched] - self.map_points[index[matched]], normals)
+        if matched.sum() < 6:
+            return pose, float(matched.mean()), 0.0, 0.0, np.zeros((3, 3))  # too few correspondences: rejected
+        normals = self.map.normals[index[matched]]
+        residual = np.einsum("ij,ij->i", moved[matched] - self.map.points[index[matched]], normals)
         rows = jacobian(moved[matched], normals, self.config.planar)
-        best = float(np.linalg.eigvalsh(rows.T @ rows / len(rows))[-1]) if matched.sum() >= 6 else 0.0
-        return pose, float(matched.mean()), float(np.sqrt(np.mean(residual ** 2))), best
+        best = float(np.linalg.eigvalsh(rows.T @ rows / len(rows))[-1])
+        about_camera = jacobian(moved[matched], normals, planar=True, centre=pose[:3, 3])
+        return (pose, float(matched.mean()), float(np.sqrt(np.mean(residual ** 2))), best,
+                about_camera.T @ about_camera / len(about_camera))
+
+    def well_localised(self, covariance: np.ndarray) -> bool:
+        """Whether a pose with error ``covariance`` (3, 3) is good enough for the map without a registration."""
+        position_m = float(np.sqrt(np.linalg.eigvalsh(covariance[1:, 1:])[-1]))
+        return position_m <= self.config.map_sigma_m and np.degrees(np.sqrt(covariance[0, 0])) <= self.config.map_sigma_deg
+
+    def unmapped(self, registration: Registration) -> bool:
+        """Whether a rejected frame saw too little of the map to be registered (new territory: the
+        map can only grow there at the pose odometry gives)."""
+        return not registration.accepted and registration.fitness < self.config.min_fitness
 
     def commit(self, frame: RGBDFrame, registration: Registration) -> None:
-        """Take ``registration``'s correction (if accepted) and add the frame to the map at its pose."""
+        """Take ``registration``'s correction (if accepted) and uncertainty, and add the frame to the
+        map at its pose if it was accepted, is still well localised, or the map is empty (the first
+        frame defines it)."""
         if registration.accepted:
-            self.T_map_odom = registration.T_map_cam @ np.linalg.inv(registration.T_odom_cam)
-        if registration.accepted:
-            self.driven_m = self.turned_deg = 0.0
+            correction = registration.T_map_cam @ np.linalg.inv(registration.T_odom_cam)
+            self.T_map_odom = planar(correction) if self.config.planar else correction
             self.accepted_frames += 1
-        elif self.previous is not None:
-            step = np.linalg.inv(self.previous) @ registration.T_odom_cam
-            self.driven_m += float(np.linalg.norm(step[:3, 3]))
-            self.turned_deg += rotation_deg(step)
+        self.covariance = registration.covariance.copy()
         self.previous = registration.T_odom_cam.copy()
         self.last = registration
-        if self.config.enabled and (registration.accepted or self.config.map_rejected or not len(self.map_points)):
-            self._add(camera_points(frame, self.config.frame_columns, self.intake), registration.T_map_cam)
-
-    def _add(self, points_cam: np.ndarray, T_map_cam: np.ndarray) -> None:
+        if not self.config.enabled or not (registration.accepted or not len(self.map) or self.unmapped(registration)
+                                           or self.well_localised(registration.covariance)):
+            return
+        points_cam = camera_points(frame, self.config.frame_columns, self.intake)
         if len(points_cam) < 10:
             return
-        normals = camera_normals(points_cam, self.config.normal_radius_m)
-        rotation, translation = T_map_cam[:3, :3].astype(np.float32), T_map_cam[:3, 3].astype(np.float32)
-        points = np.vstack([self.map_points, points_cam @ rotation.T + translation])
-        normals = np.vstack([self.map_normals, normals @ rotation.T])
-        self.map_points, self.map_normals = thin(points, normals, self.config.map_voxel_m)
-        self.map_points = self.map_points[-self.config.max_map_points:]
-        self.map_normals = self.map_normals[-self.config.max_map_points:]
+        rotation, translation = registration.T_map_cam[:3, :3].astype(np.float32), registration.T_map_cam[:3, 3].astype(np.float32)
+        self.map.add(points_cam @ rotation.T + translation,
+                     camera_normals(points_cam, self.config.normal_radius_m) @ rotation.T)
 
     @property
     def nbytes(self) -> int:
-        return self.map_points.nbytes + self.map_normals.nbytes
+        return self.map.points.nbytes + self.map.normals.nbytes
 
     def to_state(self) -> dict[str, Any]:
-        return {"T_map_odom": self.T_map_odom.tolist(), "points": self.map_points, "normals": self.map_normals,
+        return {"T_map_odom": self.T_map_odom.tolist(), **self.map.to_state(),
                 "previous": None if self.previous is None else self.previous.tolist(),
-                "driven_m": self.driven_m, "turned_deg": self.turned_deg}
+                "covariance": self.covariance.tolist()}
 
     def load_state(self, state: dict[str, Any]) -> None:
         T_map_odom = np.array(state["T_map_odom"], dtype=np.float64).reshape(4, 4)
         if not is_rigid(T_map_odom):
             raise ValueError("checkpoint: T_map_odom is not a rigid transform")
-        points = np.asarray(state["points"], dtype=np.float32).reshape(-1, 3)
-        normals = np.asarray(state["normals"], dtype=np.float32).reshape(-1, 3)
-        if len(points) != len(normals):
-            raise ValueError("checkpoint: the localisation map's points and normals differ in number")
-        self.T_map_odom, self.map_points, self.map_normals = T_map_odom, points, normals
+        covariance = np.array(state["covariance"], dtype=np.float64).reshape(3, 3)
+        if not np.all(np.isfinite(covariance)) or np.linalg.eigvalsh((covariance + covariance.T) / 2)[0] < -1e-12:
+            raise ValueError("checkpoint: the localisation covariance is not a covariance")
+        self.map.load_state(state)
+        self.T_map_odom, self.covariance = T_map_odom, covariance
         self.previous = None if state["previous"] is None else np.array(state["previous"], dtype=np.float64).reshape(4, 4)
-        self.driven_m, self.turned_deg = float(state["driven_m"]), float(state["turned_deg"])
-

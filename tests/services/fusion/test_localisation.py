@@ -1,4 +1,5 @@
-"""Frame-to-map registration on hand-made scenes: known odometry errors recovered, bad geometry rejected."""
+"""Frame-to-map registration on hand-made scenes: known odometry errors recovered, bad geometry and
+registrations odometry cannot explain rejected, exact odometry kept exact, conflicting frames kept out of the map."""
 
 from __future__ import annotations
 
@@ -72,7 +73,9 @@ def test_a_known_odometry_error_is_recovered(dx, dy, dyaw):
     registration = localiser.register(_frame(scene, true, odom))
     assert registration.accepted, registration.reason
     error = np.linalg.inv(true) @ registration.T_map_cam
-    assert np.linalg.norm(error[:3, 3]) < 0.01
+    # the odometry prior keeps a little of odometry's error: after 1 m driven its 4 cm (1σ) against
+    # the registration's ~1.5 cm leaves about a tenth of it (11 mm of the first case's 9 cm)
+    assert np.linalg.norm(error[:3, 3]) < max(0.002, 0.15 * math.hypot(dx, dy))
     assert math.degrees(math.acos(np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1))) < 0.5
     # the correction maps odometry onto the map: applied to the odometry pose it gives the truth
     localiser.commit(_frame(scene, true, odom), registration)
@@ -87,8 +90,11 @@ def test_a_bare_wall_corrects_only_what_it_constrains():
     odom = _offset(seen, 0.3, 0.05, 0.0)  # slid 0.3 m along the wall, 5 cm toward it
     registration = localiser.register(_frame(scene, seen, odom))
     assert registration.accepted, registration.reason
-    # toward the wall is corrected; along it nothing in the view says where the camera is: odometry stays
-    np.testing.assert_allclose(registration.T_map_cam[:3, 3], [0.3, 0.0, 1.3], atol=0.005)
+    # along the wall nothing in the view says where the camera is: odometry stays; toward it the
+    # 5 cm are corrected as far as the prior allows (odometry's ~1.4 cm over 0.3 m against the
+    # registration's ~1 cm: two thirds of the error go)
+    np.testing.assert_allclose(registration.T_map_cam[:3, 3][[0, 2]], [0.3, 1.3], atol=0.005)
+    assert abs(registration.T_map_cam[1, 3]) < 0.02
 
 
 def test_a_view_that_constrains_nothing_is_rejected():
@@ -100,13 +106,37 @@ def test_a_view_that_constrains_nothing_is_rejected():
     assert not registration.accepted and "degenerate" in registration.reason
 
 
-def test_a_registration_further_than_odometry_can_drift_is_rejected():
+def test_a_registration_further_than_odometry_can_drift_is_rejected_and_kept_out_of_the_map():
     scene = _scene(ROOM)
-    localiser = _localiser()  # odometry says 0.86 m driven: at most 0.1 + 0.15 * 0.86 = 0.23 m of drift
+    localiser = _localiser()  # 0.5 m driven since an exact start: odometry errs by ~2.2 cm (1σ)
     _seed_map(localiser, scene, [camera_pose(np.array([1.0, 1.0, 1.3]), math.radians(40), 0.3)])
     true = camera_pose(np.array([1.5, 1.1, 1.3]), math.radians(40), 0.3)
-    registration = localiser.register(_frame(scene, true, _offset(true, 0.35, 0.0, 0.0)))
-    assert not registration.accepted and "jump of 0.35 m" in registration.reason and "(0.23 m" in registration.reason
+    frame = _frame(scene, true, _offset(true, 0.35, 0.0, 0.0))
+    registration = localiser.register(frame)
+    assert not registration.accepted and "jump of 0.35 m" in registration.reason and "σ from odometry" in registration.reason
+    # it saw the map and contradicts it, at a pose odometry no longer vouches for: the map keeps out of it
+    mapped = len(localiser.map)
+    localiser.commit(frame, registration)
+    assert len(localiser.map) == mapped
+
+
+def test_exact_odometry_stays_exact():
+    """The prior weighs each registration against odometry: with exact odometry the registrations'
+    centimetre-level scatter is damped instead of taken (before the prior: up to 1.4 cm of ATE on the
+    training rooms' replays, now 0.3 mm, docs/localisation.md)."""
+    scene = _scene(ROOM)
+    localiser = _localiser()
+    errors = []
+    for k in range(12):  # a tour around the table and cabinet, a frame every ~0.3 m, turning
+        angle = 2 * math.pi * k / 12
+        true = camera_pose(np.array([2.5 + 1.2 * math.cos(angle), 2.0 + 1.0 * math.sin(angle), 1.3]),
+                           angle + math.radians(100), 0.3)
+        frame = _frame(scene, true, true)
+        registration = localiser.register(frame)
+        localiser.commit(frame, registration)
+        errors.append(float(np.linalg.norm(registration.T_map_cam[:3, 3] - true[:3, 3])))
+    assert localiser.accepted_frames >= 6
+    assert max(errors) < 0.003, errors
 
 
 def test_information_floor_of_hand_made_correspondences():
