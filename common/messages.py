@@ -384,10 +384,10 @@ class OperatorState(Message):
 
     state: str = one_of("running", "waiting", "paused", "stopped")
     """running: moves allowed; waiting: held by something else than the operator (no start yet,
-    e-stop, a silent planner); paused; stopped (for good)."""
+    e-stop, a silent planner); paused; stopped (for good: by the operator, or capture shutting down)."""
     holds: list[str] = field(default_factory=list)
     """Every reason motion is held now ("not started", "paused", "e-stop", "planner silent",
-    "stopped"); empty when running."""
+    "stopped", "shutting down"); empty when running."""
     answered: str = ""
     """The command this state answers ("" when published for a change)."""
     answered_id: str = ""

@@ -12,7 +12,9 @@ does not fail the goal. Holds:
 - ``e-stop``: from a true on the e-stop topic until it reads false *and* the operator resumes;
 - ``planner silent``: while the planner's heartbeat is older than ``planner_timeout_s`` (released
   by the next heartbeat: the planner is back);
-- ``stopped``: ``recompose scan stop``, for good (the planner ends the scan).
+- ``stopped``: ``recompose scan stop``, for good (the planner ends the scan);
+- ``shutting down``: capture was told to stop (SIGTERM, SIGINT), for good: the base stops now, not
+  after the leg under way.
 """
 
 from __future__ import annotations
@@ -31,8 +33,10 @@ from services.capture.ros2.messages import RosMessageError, decode_bool
 
 log = logging.getLogger(__name__)
 
-HOLDS = ("stopped", "e-stop", "paused", "planner silent", "not started")
+HOLDS = ("shutting down", "stopped", "e-stop", "paused", "planner silent", "not started")
 """Every reason the base may not move, most serious first (the order they are reported in)."""
+FOR_GOOD = frozenset({"shutting down", "stopped"})
+"""Holds never released."""
 REAL_BASES = ("ros2", "nav2")
 """Bases that move a real robot: a start is required and the planner watched, unless configured otherwise."""
 WATCH_PERIOD_S = 0.05
@@ -90,11 +94,14 @@ class MotionGate:
 
     @property
     def state(self) -> str:
-        """running, paused, stopped, or waiting (held by something else than the operator)."""
+        """running, paused, stopped (by the operator, or capture shutting down), or waiting (held by
+        something else than the operator)."""
         holds = self.holds
         if not holds:
             return "running"
-        return next((s for s in ("stopped", "paused") if s in holds), "waiting")
+        if FOR_GOOD & set(holds):
+            return "stopped"
+        return "paused" if "paused" in holds else "waiting"
 
     def hold(self, reason: str) -> None:
         """Hold the base for ``reason``, halting it now."""
@@ -110,9 +117,9 @@ class MotionGate:
         self._on_change()
 
     def release(self, *reasons: str) -> None:
-        """Drop these holds ("stopped" is never dropped); the base moves once none is left."""
+        """Drop these holds (never one of :data:`FOR_GOOD`); the base moves once none is left."""
         with self._changed:
-            dropped = self._holds & (set(reasons) - {"stopped"})
+            dropped = self._holds & (set(reasons) - FOR_GOOD)
             if not dropped:
                 return
             self._holds -= dropped
@@ -121,10 +128,10 @@ class MotionGate:
         self._on_change()
 
     def wait_open(self, abandon: Callable[[], bool]) -> bool:
-        """Block until no hold is left (True), or the scan was stopped or ``abandon()`` (False)."""
+        """Block until no hold is left (True), or a hold for good or ``abandon()`` (False)."""
         with self._changed:
             while self._holds:
-                if "stopped" in self._holds or abandon():
+                if FOR_GOOD & self._holds or abandon():
                     return False
                 self._changed.wait(0.1)
             return True

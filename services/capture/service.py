@@ -237,6 +237,13 @@ class CaptureService(Service):
                                 odometry=self.odometry()))
         self._save()
 
+    def stop(self) -> None:
+        """Stop the loop, and the base now: a leg under way would otherwise run to its end before
+        the loop looks (signal-safe: the hold halts the base from the calling thread)."""
+        super().stop()
+        if hasattr(self, "safety"):
+            self.safety.gate.hold("shutting down")
+
     def _drive(self, goal: NavGoal, chunk: np.ndarray, yaw: float | None) -> Move:
         """One leg of ``goal``'s path, through the safety gate: wait while motion is held (saying
         so in a "moving" NavStatus); a leg a hold cut short is driven again once it is released;
@@ -245,7 +252,7 @@ class CaptureService(Service):
             if self.safety.gate.holds:
                 self._status(goal, "moving", f"held: {', '.join(self.safety.gate.holds)}")
             if not self.safety.gate.wait_open(lambda: self.stopping):
-                why = "stopped by the operator" if "stopped" in self.safety.gate.holds else "capture stopping"
+                why = "stopped by the operator" if "stopped" in self.safety.gate.holds else "capture shutting down"
                 return Move(reached=False, pose=self.backend.pose, detail=why)
             closures = self.safety.gate.closures
             self.safety.gate.driving(True)

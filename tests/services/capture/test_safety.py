@@ -3,6 +3,7 @@ base, commanded by ``recompose scan ...`` and stopped by an e-stop and by its pl
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import subprocess
@@ -17,7 +18,7 @@ import zenoh
 
 from common import keys
 from common.codec import decode
-from common.config import DeploymentConfig, TransportConfig
+from common.config import DeploymentConfig, TransportConfig, from_dict
 from common.geometry import make_pose
 from common.messages import NavGoal, NavStatus, RobotPose, ViewDone
 from common.transport import Publisher, open_session, wait_alive, zenoh_config
@@ -151,7 +152,7 @@ class Robot:
     its camera feed, a planner heartbeat process and a capture service in this process (its loop on
     a thread), with watches on what it says."""
 
-    def __init__(self, endpoint: str, tmp_path: Path, base: str = "ros2"):
+    def __init__(self, endpoint: str, tmp_path: Path, base: str = "ros2", as_process: bool = False):
         self.endpoint = endpoint
         if base == "ros2":
             self.base = start_fake_base(endpoint, NS)
@@ -172,16 +173,23 @@ class Robot:
                    "frames_while_moving_m": 0.0, "ros2_camera": {"namespace": NS},
                    "ros2_base": {"namespace": NS, "obstacle_stop_m": 0.0}, "nav2": {"namespace": NS},
                    "ros2_results": {"enabled": False}, "safety": {"e_stop_key": ros_key(NS, "e_stop")}}
-        deployment = DeploymentConfig(robot=ROBOT, scan=SCAN, transport=TransportConfig(connect=[endpoint]),
-                                      services={"capture": capture})
-        self.service = CaptureService(deployment)
-        self.loop = threading.Thread(target=self.service.run_forever, daemon=True)
-        self.loop.start()
-        assert not wait_alive(self.session, [keys.robot_alive(ROBOT, "capture")], timeout_s=20), "capture never came up"
+        deployment = {"robot": ROBOT, "scan": SCAN, "transport": {"connect": [endpoint]}, "services": {"capture": capture}}
+        self.service = self.loop = self.process = None
+        if as_process:  # `recompose run capture`, as a robot runs it
+            config = tmp_path / "robot.json"
+            config.write_text(json.dumps(deployment))
+            self.process = subprocess.Popen([sys.executable, "-m", "services.app.cli", "run", "capture", "--config",
+                                             str(config)], cwd=ROOT)
+        else:
+            self.service = CaptureService(from_dict(DeploymentConfig, deployment))
+            self.loop = threading.Thread(target=self.service.run_forever, daemon=True)
+            self.loop.start()
+        assert not wait_alive(self.session, [keys.robot_alive(ROBOT, "capture")], timeout_s=30), "capture never came up"
         deadline = time.monotonic() + 20
-        while "planner silent" in self.service.safety.gate.holds:  # the heartbeat process is up
+        while "planner silent" in self.command("pause").holds:  # until the heartbeat process is up
             assert time.monotonic() < deadline, "no planner heartbeat"
             time.sleep(0.05)
+        self.command("resume")
 
     def start_heartbeat(self) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, str(HEARTBEAT), "--connect", self.endpoint, "--robot", ROBOT,
@@ -225,9 +233,12 @@ class Robot:
         raise AssertionError(f"no ViewDone {iteration} in {timeout_s} s")
 
     def close(self) -> None:
-        self.service.stop()
-        self.loop.join(20)
-        for process in (self.heartbeat, self.base):
+        if self.service is not None:
+            self.service.stop()
+            self.loop.join(20)
+        for process in (self.process, self.heartbeat, self.base):
+            if process is None or process.poll() is not None:
+                continue
             process.terminate()
             process.wait(10)
         self.camera.close()
@@ -309,6 +320,20 @@ def test_an_operator_stop_ends_the_goal_where_the_base_stands(robot):
     assert status.state == "failed" and status.detail == "stopped by the operator"
     assert 0.0 < view.odom_pose.x < 2.5  # it had set off, and stopped well short of 3 m
     assert robot.command("start").state == "stopped", "a stopped scan never moves again"
+
+
+def test_sigterm_to_a_capture_process_stops_the_base_at_once(router, tmp_path):
+    robot = Robot(router.endpoint, tmp_path, as_process=True)
+    try:
+        robot.command("start")
+        robot.goal(1, 3.0)
+        robot.wait_moving()
+        robot.process.send_signal(signal.SIGTERM)
+        sent = time.monotonic()
+        assert robot.stopped_within(sent) < 0.5
+        assert robot.process.wait(15) == 0
+    finally:
+        robot.close()
 
 
 def test_the_scan_cli_answers_with_the_state_and_fails_without_a_capture(robot):
