@@ -39,7 +39,7 @@ import math
 import threading
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
@@ -49,6 +49,7 @@ from common.geometry import matrix_yaw, quat_to_matrix, wrap_angle, yaw_to_quat
 from common.logs import event
 from common.messages import RobotPose
 from services.capture.backends import Move
+from services.capture.ros2.base import inside_polygon
 from services.capture.ros2.messages import (
     MAX_SMALL_BYTES,
     OdometrySample,
@@ -316,8 +317,14 @@ class Nav2BaseConfig:
     """After a cancel, how long the goal's final result is awaited, seconds."""
     connect_timeout_s: float = 5.0
     """How long the constructor waits for the first odometry, seconds."""
+    geofence: list[list[float]] = field(default_factory=list)
+    """Polygon (x, y) in the odometry frame, metres, the goals must lie in: a goal outside it is
+    refused before anything is sent. Nav2 plans the path between, so keep that inside with a keepout
+    filter on its costmaps; empty: none."""
 
     def __post_init__(self) -> None:
+        if self.geofence:
+            inside_polygon(np.zeros((1, 2)), np.asarray(self.geofence, dtype=np.float64))  # its shape, now
         for name in ("request_timeout_s", "move_timeout_s", "result_grace_s", "connect_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"nav2 base {name}: expected > 0, got {getattr(self, name)}")
@@ -402,6 +409,9 @@ class Nav2Base(OdometryTracking):
         start = self.pose
         goal = RobotPose(x=float(waypoints[-1, 0]), y=float(waypoints[-1, 1]),
                          yaw=self._goal_yaw(start, waypoints, final_yaw))
+        if self.config.geofence and not inside_polygon([[goal.x, goal.y]], self.config.geofence)[0]:
+            return Move(reached=False, pose=start,
+                        detail=f"refused before moving: the goal ({goal.x:.2f}, {goal.y:.2f}) is outside the geofence")
         goal_id = uuid.uuid4().bytes
         started = time.monotonic()
         with self._lock:

@@ -159,6 +159,23 @@ def test_an_aborted_goal_is_not_reached_and_says_nav2s_reason(nav2):
             nav2.move(waypoints, None, None)
 
 
+def test_a_goal_outside_the_geofence_is_refused_before_anything_is_sent(router, client):
+    process = start_fake_nav2(router, "--distro", "humble")
+    base = open_base(client, distro="humble", geofence=[[-1, -1], [2, -1], [2, 2], [-1, 2]])
+    try:
+        started = time.monotonic()
+        move = base.move(np.array([[1.0, 0.0], [3.0, 0.0]]), None, None)
+        assert not move.reached and move.detail == "refused before moving: the goal (3.00, 0.00) is outside the geofence"
+        assert time.monotonic() - started < 0.1  # no send_goal round trip
+        inside = base.move(np.array([[1.0, 1.0]]), None, None)
+        assert inside.reached, inside.detail
+    finally:
+        base.close()
+        stop_process(process)
+    with pytest.raises(ValueError, match="polygon"):
+        Nav2BaseConfig(geofence=[[0, 0], [1, 1]])
+
+
 def test_stop_cancels_the_goal_and_the_move_returns_canceled(nav2):
     threading.Timer(0.4, nav2.stop).start()
     started = time.monotonic()
