@@ -5,12 +5,12 @@ each expert pool are alive, then on every SceneState k publishes Recomposition(k
 and NavGoal(k+1) or ScanDone. On start it first asks fusion for its latest state (a Zenoh query
 on ``fusion/state``), so a restarted planner resumes the scan where it stood instead of sending
 goal 0 again. NavStatus "failed" marks a target to avoid; a goal no NavStatus answers is sent
-again after ``goal_resend_s``. A heartbeat goes out every ``heartbeat_period_s`` from a thread of
-its own (capture stops a moving base when it falls silent), and an operator's ``recompose scan
-stop`` ends the scan (ScanDone). The algorithms live in
-:mod:`services.planner.loop` and the modules it uses.
+again after ``goal_resend_s``, and a view whose SceneState does not come within
+``state_watchdog_s`` is taken from fusion's latest state, or taken again. A heartbeat goes out
+every ``heartbeat_period_s`` from a thread of its own (capture stops a moving base when it falls
+silent), and an operator's ``recompose scan stop`` ends the scan (ScanDone). The algorithms live
+in :mod:`services.planner.loop` and the modules it uses.
 """
-
 from __future__ import annotations
 
 import logging
@@ -49,6 +49,11 @@ class PlannerConfig(ScanLoopConfig):
     """A NavGoal that no NavStatus has answered after this long is sent again, seconds: a goal, or
     its answers, published before their routes existed are otherwise lost for good (capture
     answers a repeat of its last goal by capturing that view again in place)."""
+    state_watchdog_s: float = 30.0
+    """After capture answered goal k, SceneState k must come within this long, seconds. Otherwise
+    the planner asks fusion for its latest state: if fusion has view k (its state was lost on the
+    way) the scan goes on from it; if not (a fusion restarted mid-view loses that view's frames),
+    goal k is sent again and capture takes the view again in place."""
     heartbeat_period_s: float = 0.1
     """Seconds between the planner's heartbeats; capture stops a moving base when they stop
     (capture.safety.planner_timeout_s)."""
@@ -96,6 +101,10 @@ class PlannerService(Service):
         self.started_scan = False
         self.unanswered: tuple[NavGoal, float] | None = None
         """The last goal sent and when, until a NavStatus of its iteration arrives."""
+        self.last_goal: NavGoal | None = None
+        self.awaiting_state: tuple[NavGoal, float] | None = None
+        """The goal capture has answered and when, until the SceneState of its view arrives."""
+        self.every(min(self.config.state_watchdog_s / 4, 5.0), self.check_state_arrives)
         self.every(self.config.start_check_period_s, self.check_start)
         self.every(self.config.goal_resend_s / 4, self.resend_unanswered_goal)
         event(self.log, logging.INFO, "configured", method=self.config.method, max_views=self.config.max_views)
@@ -122,11 +131,33 @@ class PlannerService(Service):
     def send_goal(self, goal: NavGoal) -> None:
         self.goals.put(goal)
         self.unanswered = (goal, time.monotonic())
+        self.last_goal = goal
 
     def on_status(self, status: NavStatus) -> None:
         if self.unanswered is not None and status.iteration == self.unanswered[0].iteration:
             self.unanswered = None
+        if self.last_goal is not None and status.iteration == self.last_goal.iteration and status.state != "moving":
+            self.awaiting_state = (self.last_goal, time.monotonic())
         self.loop.on_status(status)
+
+    def check_state_arrives(self) -> None:
+        """The state watchdog (see ``state_watchdog_s``)."""
+        if self.awaiting_state is None or self.loop.done is not None:
+            return
+        goal, since = self.awaiting_state
+        if time.monotonic() - since < self.config.state_watchdog_s:
+            return
+        latest = self.latest_state()
+        if latest is not None and latest.iteration >= goal.iteration:
+            self.counters["states_recovered"] += 1
+            event(self.log, logging.WARNING, "scene state lost on the way; taken from fusion", iteration=latest.iteration)
+            self.on_state(latest)
+            return
+        self.counters["views_retaken"] += 1
+        event(self.log, logging.WARNING, "no scene state for the view: sending its goal again", iteration=goal.iteration,
+              fusion_has=None if latest is None else latest.iteration)
+        self.awaiting_state = (goal, time.monotonic())
+        self.send_goal(goal)
 
     def on_operator(self, command: OperatorCommand) -> None:
         """An operator's stop ends the scan: ScanDone now, and no goal after it (capture has
@@ -168,6 +199,8 @@ class PlannerService(Service):
 
     def on_state(self, state: SceneState) -> None:
         self.started_scan = True
+        if self.awaiting_state is not None and state.iteration >= self.awaiting_state[0].iteration:
+            self.awaiting_state = None
         step = self.loop.on_state(state)
         if step is None:
             self.counters["states_ignored"] += 1

@@ -6,7 +6,8 @@
   ``STUB_GO_FILE`` (env) exists, so a test can subscribe before the scan starts.
 - ``StubFusion`` ("fusion"): answers each NavGoal k with SceneState k of a 6 m x 4 m room with one
   cabinet — half known before iteration ``STUB_FULL_FROM`` (env, default 1), fully known from then
-  on — and serves its latest state; ``STUB_PRELOAD`` (env) makes it start with the state of that
+  on — and serves its latest state (``STUB_FUSION_DROPS_VIEW`` (env): it publishes no state for
+  the first goal of that iteration); ``STUB_PRELOAD`` (env) makes it start with the state of that
   iteration, as a fusion restored from its checkpoint would.
 - ``StubPerception`` ("perception" worker): pose = the axis-aligned box of the cloud after sleeping
   ``STUB_POSE_DELAY_S`` (env) seconds; relate returns the boxes unchanged.
@@ -95,6 +96,10 @@ class StubFusion(Service):
 
     def on_goal(self, goal: NavGoal) -> None:
         if lost(goal, self):
+            return
+        drop = os.environ.get("STUB_FUSION_DROPS_VIEW")
+        if drop is not None and goal.iteration == int(drop) and not getattr(self, "dropped", False):
+            self.dropped = True  # as a fusion restarted mid-view: the view's frames are gone, no state
             return
         time.sleep(0.2)  # the view's frames
         robot = goal.target if len(goal.path) else RobotPose(0.6, 0.6, 0.0)

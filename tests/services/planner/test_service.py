@@ -124,3 +124,18 @@ def test_an_operators_stop_ends_the_scan_with_no_goal_after_it(tiny_catalog, tmp
     assert all(at < stopped_at + 0.5 for at, _ in goals), "a goal came after the stop"
     assert len(beats) >= 10 and all(b.period_s == 0.1 for b in beats)
     assert [b.header.seq for b in beats] == sorted(b.header.seq for b in beats)
+
+
+def test_a_view_fusion_lost_is_taken_again_and_the_scan_goes_on(tiny_catalog, tmp_path):
+    env = _env(tiny_catalog, tmp_path)
+    deployment = _deployment(tiny_catalog.root)
+    deployment.services["planner"]["state_watchdog_s"] = 1.0
+    with Stack(deployment, _specs(0.0, {"STUB_FUSION_DROPS_VIEW": "1"}), restart=False, extra_env=env) as stack:
+        seen = _watch(stack, tmp_path / "go")
+        log = (stack.log_dir / "planner.log").read_text()
+    goals = sorted(g.iteration for g in seen[keys.NAV_GOAL])
+    assert goals[:3] == [0, 1, 1], goals  # goal 1 again once its state did not come
+    assert "no scene state for the view: sending its goal again" in log
+    assert sorted(r.iteration for r in seen[keys.RECOMPOSITION])[:2] == [0, 1]
+    (done,) = seen[keys.SCAN_DONE]
+    assert done.iterations == 2
