@@ -49,7 +49,7 @@ class PlannerConfig(ScanLoopConfig):
     """A NavGoal that no NavStatus has answered after this long is sent again, seconds: a goal, or
     its answers, published before their routes existed are otherwise lost for good (capture
     answers a repeat of its last goal by capturing that view again in place)."""
-    state_watchdog_s: float = 30.0
+    state_watchdog_s: float = 60.0
     """After capture answered goal k, SceneState k must come within this long, seconds. Otherwise
     the planner asks fusion for its latest state: if fusion has view k (its state was lost on the
     way) the scan goes on from it; if not (a fusion restarted mid-view loses that view's frames),
