@@ -4,7 +4,9 @@
 router session inside this process on a free loopback port (or where asked), writes the
 deployment config for the children, starts each service with ``recompose run``, waits for
 their liveliness tokens (failing fast, with the service's log tail, if one dies or never comes
-up), restarts a service that dies later (configurable), and on exit stops everything — SIGTERM,
+up), supervises them (:class:`RestartPolicy`: a service that dies, or whose loop stops
+publishing its Health, is restarted with a growing delay, within a budget of restarts per time
+window; a restart that cannot be spawned is reported), and on exit stops everything — SIGTERM,
 then SIGKILL after a grace period — leaving no process behind (children also get
 PR_SET_PDEATHSIG, so they die with the launcher even if it is killed).
 """
@@ -114,17 +116,39 @@ class EmbeddedRouter:
         self.session.close()
 
 
+@dataclass(frozen=True)
+class RestartPolicy:
+    """How the stack supervises its services once they are up."""
+
+    max_restarts: int = 3
+    """Restarts of one service allowed within ``window_s``; past that it stays down (reported)."""
+    window_s: float = 300.0
+    """The budget's time window, seconds."""
+    backoff_s: float = 0.5
+    """Delay before a service's first restart in the window, doubled for each further one, seconds."""
+    max_backoff_s: float = 15.0
+    """Longest delay before a restart, seconds."""
+    health_timeout_s: float = 0.0
+    """A running service whose Health has not come for this long is killed and restarted (its loop
+    is stuck, or the process is frozen), seconds; 0: not watched. Give a loop room for its longest
+    handler (an expert call may take a minute)."""
+
+    def delay_s(self, recent: int) -> float:
+        """The delay before the next restart, after ``recent`` restarts within the window."""
+        return min(self.backoff_s * 2.0**recent, self.max_backoff_s)
+
+
 class Stack:
     """Start, watch and stop the service processes of one deployment."""
 
     def __init__(self, deployment: DeploymentConfig, services: list[ServiceSpec], *,
-                 listen: list[str] | None = None, restart: bool = True, max_restarts: int = 3,
+                 listen: list[str] | None = None, restart: bool = True, policy: RestartPolicy = RestartPolicy(),
                  start_timeout_s: float = 90.0, log_dir: Path | None = None,
                  extra_env: dict[str, str] | None = None,
                  on_router: Callable[[EmbeddedRouter], None] | None = None):
         self.deployment = deployment
         self.specs = list(services)
-        self.listen, self.restart, self.max_restarts = listen, restart, max_restarts
+        self.listen, self.restart, self.policy = listen, restart, policy
         self.start_timeout_s = start_timeout_s
         self._tmp = tempfile.TemporaryDirectory(prefix="recompose-stack-")
         self.log_dir = Path(log_dir) if log_dir else Path(self._tmp.name)
@@ -135,7 +159,15 @@ class Stack:
         self.router: EmbeddedRouter | None = None
         self.processes: dict[str, subprocess.Popen] = {}
         self.restarts: dict[str, int] = {}
-        self.failures: list[str] = []
+        """Restarts of each service so far."""
+        self._restarted_at: dict[str, list[float]] = {}
+        self._due: dict[str, float] = {}
+        """When a dead service is to be spawned again (time.monotonic())."""
+        self._health_seen: dict[str, float] = {}
+        """When each service's last Health arrived, by label (time.monotonic())."""
+        self._spawned_at: dict[str, float] = {}
+        self.failures: dict[str, str] = {}
+        """Services that stay down, by label, with why."""
         self._stopping = threading.Event()
         self._monitor: threading.Thread | None = None
         self._config_path = Path(self._tmp.name) / "deployment.json"
@@ -162,6 +194,8 @@ class Stack:
         except BaseException:
             self.stop()
             raise
+        if self.policy.health_timeout_s > 0:
+            self._health_listener = self.router.session.declare_subscriber(f"{keys.ROOT}/health/**", self._on_health)
         self._monitor = threading.Thread(target=self._watch, name="stack-monitor", daemon=True)
         self._monitor.start()
         return self
@@ -178,6 +212,19 @@ class Stack:
                                    stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         log_file.close()
         self.processes[spec.label] = process
+        self._spawned_at[spec.label] = time.monotonic()
+
+    def health_key(self, spec: ServiceSpec) -> str:
+        """The key ``spec``'s Health messages come on (see Service._health_instance)."""
+        cls = service_class(spec.name)
+        instance = f"{self.deployment.robot}-{spec.instance or '0'}" if cls.per_robot else spec.instance
+        return keys.health(cls.name, instance)
+
+    def _on_health(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        for spec in self.specs:
+            if self.health_key(spec) == key:
+                self._health_seen[spec.label] = time.monotonic()
 
     def alive_key(self, spec: ServiceSpec) -> str:
         """The liveliness token that says ``spec`` is up."""
@@ -213,18 +260,49 @@ class Stack:
     def _watch(self) -> None:
         while not self._stopping.wait(0.2):
             for spec in self.specs:
-                process = self.processes.get(spec.label)
-                if process is None or process.poll() is None or self._stopping.is_set():
-                    continue
-                count = self.restarts.get(spec.label, 0)
-                if self.restart and count < self.max_restarts:
-                    self.restarts[spec.label] = count + 1
-                    log.warning("%s exited with %s; restart %d/%d", spec.label, process.returncode,
-                                count + 1, self.max_restarts)
-                    self._spawn(spec)
-                elif spec.label not in self.failures:
-                    self.failures.append(spec.label)
-                    log.error("%s exited with %s and is not restarted", spec.label, process.returncode)
+                if self._stopping.is_set():
+                    return
+                self._supervise(spec)
+
+    def _supervise(self, spec: ServiceSpec) -> None:
+        """One look at one service: kill it when its Health is stale, restart it when it is dead."""
+        label, policy, now = spec.label, self.policy, time.monotonic()
+        process = self.processes.get(label)
+        if process is None or label in self.failures:
+            return
+        if process.poll() is None:
+            last = max(self._health_seen.get(label, -1e9), self._spawned_at.get(label, now))
+            if policy.health_timeout_s > 0 and now - last > policy.health_timeout_s:
+                log.warning("%s sent no Health for %.0f s (a stuck loop or a frozen process): killing it",
+                            label, now - last)
+                process.kill()
+                process.wait()
+            return
+        if not self.restart:
+            self._fail(label, f"exited with {process.returncode} and is not restarted")
+            return
+        if label not in self._due:
+            recent = [t for t in self._restarted_at.get(label, []) if now - t < policy.window_s]
+            if len(recent) >= policy.max_restarts:
+                self._fail(label, f"exited with {process.returncode} after {len(recent)} restarts within "
+                                  f"{policy.window_s:.0f} s: not restarted again")
+                return
+            self._due[label] = now + policy.delay_s(len(recent))
+            log.warning("%s exited with %s; restart %d in %.1f s", label, process.returncode,
+                        self.restarts.get(label, 0) + 1, self._due[label] - now)
+        if now < self._due[label]:
+            return
+        del self._due[label]
+        self._restarted_at.setdefault(label, []).append(now)
+        self.restarts[label] = self.restarts.get(label, 0) + 1
+        try:
+            self._spawn(spec)
+        except OSError as exc:
+            self._fail(label, f"could not be spawned again: {exc}")
+
+    def _fail(self, label: str, why: str) -> None:
+        self.failures[label] = why
+        log.error("%s %s", label, why)
 
     def pids(self) -> dict[str, int]:
         """Process id of each running service."""
@@ -237,6 +315,9 @@ class Stack:
         self._stopping.set()
         if self._monitor is not None:
             self._monitor.join(timeout=2)
+        if getattr(self, "_health_listener", None) is not None:
+            self._health_listener.undeclare()
+            self._health_listener = None
         for process in self.processes.values():
             if process.poll() is None:
                 process.send_signal(signal.SIGTERM)

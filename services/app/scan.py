@@ -19,7 +19,7 @@ from typing import Any
 
 from common.config import DeploymentConfig, TransportConfig
 from common.scene_spec import SceneSpec
-from services.app.launcher import EmbeddedRouter, ServiceSpec, Stack, StackError
+from services.app.launcher import EmbeddedRouter, RestartPolicy, ServiceSpec, Stack, StackError
 from services.app.monitor import ScanMonitor, ScanProgress
 
 log = logging.getLogger(__name__)
@@ -35,6 +35,9 @@ TRUTH_LOG = "sim_truth.jsonl"
 ROBOT_BRIDGES = ("none", "ros2")
 """How capture reaches the simulated robot: it runs the simulator itself, or talks ROS 2 messages
 with the simulator running as its own robot process (services.app.sim_ros2)."""
+SUPERVISION = RestartPolicy(health_timeout_s=180.0)
+"""A scan's services are restarted when they die or their loop sends no Health for 3 minutes (the
+longest handler, an expert call, takes a minute at most)."""
 
 
 @dataclass
@@ -201,7 +204,8 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
         if on_router is not None:
             on_router(router)
 
-    stack = Stack(deployment, specs, listen=[listen] if listen else None, restart=True, log_dir=out / "logs",
+    stack = Stack(deployment, specs, listen=[listen] if listen else None, restart=True, policy=SUPERVISION,
+                  log_dir=out / "logs",
                   on_router=router_up)
     try:
         stack.start()
@@ -213,8 +217,8 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
             if on_progress:
                 on_progress(monitor.progress)
             if stack.failures:
-                raise StackError(f"{', '.join(stack.failures)} died during the scan\n"
-                                 + "\n".join(stack.log_tail(f) for f in stack.failures))
+                raise StackError("; ".join(f"{label} {why}" for label, why in stack.failures.items())
+                                 + " (during the scan)\n" + "\n".join(stack.log_tail(f) for f in stack.failures))
             if time.monotonic() > deadline:
                 raise StackError(f"the scan did not finish within {timeout_s:.0f} s")
         monitor.drain()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from pathlib import Path
@@ -15,7 +16,7 @@ from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, NavGoal, NavStatus, RobotPose
 from common.transport import Bus, Publisher, open_session
-from services.app.launcher import ServiceSpec, Stack, StackError
+from services.app.launcher import RestartPolicy, ServiceSpec, Stack, StackError
 
 SUPPORT = str(Path(__file__).resolve().parents[2] / "support")
 ENV = {"PYTHONPATH": SUPPORT}
@@ -73,6 +74,62 @@ def test_launcher_restarts_a_dead_service():
             time.sleep(0.1)
         assert stack.restarts.get("goalecho") == 1
         assert stack.processes["goalecho"].poll() is None
+
+
+def _wait_for(condition, timeout_s: float = 15.0) -> float:
+    """Seconds until ``condition()`` held (AssertionError after ``timeout_s``)."""
+    started = time.monotonic()
+    while not condition():
+        assert time.monotonic() - started < timeout_s, "timed out"
+        time.sleep(0.02)
+    return time.monotonic() - started
+
+
+def test_restarts_back_off_and_stop_when_the_budget_is_spent():
+    policy = RestartPolicy(max_restarts=2, window_s=60.0, backoff_s=0.5)
+    with Stack(DeploymentConfig(robot="r1", scan="s1"), [ServiceSpec("stack_services:GoalEcho")], policy=policy,
+               extra_env=ENV) as stack:
+        delays = []
+        for _ in range(2):
+            before = stack.processes["goalecho"]
+            before.kill()
+            before.wait()
+            died = time.monotonic()
+            _wait_for(lambda: stack.processes["goalecho"] is not before)  # noqa: B023
+            delays.append(time.monotonic() - died)
+        assert 0.5 <= delays[0] < 1.2 and 1.0 <= delays[1] < 1.7, delays  # 0.5 s, then doubled
+        stack.processes["goalecho"].kill()
+        _wait_for(lambda: "goalecho" in stack.failures)
+        assert stack.failures["goalecho"].endswith("after 2 restarts within 60 s: not restarted again")
+        time.sleep(1.5)
+        assert stack.restarts["goalecho"] == 2 and stack.processes["goalecho"].poll() is not None
+
+
+def test_a_frozen_service_is_killed_and_restarted_when_its_health_stops():
+    deployment = DeploymentConfig(robot="r1", scan="s1", health_period_s=0.2)
+    policy = RestartPolicy(health_timeout_s=1.5, backoff_s=0.1)
+    with Stack(deployment, [ServiceSpec("stack_services:GoalEcho")], policy=policy, extra_env=ENV) as stack:
+        frozen = stack.processes["goalecho"]
+        time.sleep(1.0)
+        assert frozen.poll() is None, "a healthy service was killed"
+        frozen.send_signal(signal.SIGSTOP)
+        assert 1.2 < _wait_for(lambda: stack.processes["goalecho"] is not frozen) < 4.0
+        assert frozen.poll() is not None and stack.restarts["goalecho"] == 1
+        assert stack.processes["goalecho"].poll() is None
+
+
+def test_a_restart_that_cannot_be_spawned_is_reported():
+    class Unspawnable(Stack):
+        def _command(self, spec):
+            command = super()._command(spec)
+            return ["/nonexistent/python", *command[1:]] if spec.label in self.processes else command
+
+    with Unspawnable(DeploymentConfig(robot="r1", scan="s1"), [ServiceSpec("stack_services:GoalEcho")],
+                     policy=RestartPolicy(backoff_s=0.1), extra_env=ENV) as stack:
+        stack.processes["goalecho"].kill()
+        _wait_for(lambda: "goalecho" in stack.failures)
+        assert stack.failures["goalecho"].startswith("could not be spawned again: ")
+        assert "/nonexistent/python" in stack.failures["goalecho"]
 
 
 def test_a_service_that_cannot_start_fails_clearly():
