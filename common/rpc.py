@@ -29,6 +29,7 @@ import zenoh
 from common import keys
 from common.codec import Message, MessageError, decode, encode
 from common.rpc_messages import RpcError
+from common.transport import budget_attachment
 
 log = logging.getLogger(__name__)
 R = TypeVar("R", bound=Message)
@@ -158,12 +159,16 @@ class WorkerPool:
             started = time.monotonic()
             try:
                 replies = self._session.get(keys.rpc(self.service, worker, method), payload=payload,
-                                            timeout=attempt_timeout, cancellation_token=self._cancel)
+                                            timeout=attempt_timeout, cancellation_token=self._cancel,
+                                            attachment=budget_attachment(attempt_timeout))
                 outcome = "gave no reply"
                 for reply in replies:
                     if reply.ok is not None:
                         return decode(reply.ok.payload.to_bytes(), reply_type)
                     error = self._worker_error(reply.err.payload.to_bytes())
+                    if error is not None and error.code == "deadline":
+                        outcome = f"passed its deadline ({error.detail})"
+                        continue
                     if error is not None:
                         raise RemoteError(error)
                     # Zenoh's own error reply: the query timed out (a hung or overloaded worker).

@@ -226,7 +226,9 @@ class RpcError(Message):
 
     code: str = ""
     """"bad_request" (the request did not decode or the worker refused it), "internal" (the
-    handler failed) or "unavailable" (a ``fusion/state`` query before the first view)."""
+    handler failed), "deadline" (the request was past its caller's deadline: not worked on, or
+    stopped; the caller tries another worker) or "unavailable" (a ``fusion/state`` query before the
+    first view)."""
     detail: str = ""
     """What went wrong, for people (at most 4000 characters from a worker)."""
     worker: str = ""

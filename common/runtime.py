@@ -49,6 +49,10 @@ class BadRequest(ValueError):
     """Raised by an RPC handler for a request it cannot serve; answered as ``bad_request``."""
 
 
+class DeadlineExceeded(RuntimeError):
+    """The RPC being answered is past its caller's deadline; answered as ``deadline``."""
+
+
 class ServiceFatal(RuntimeError):
     """Raised by a handler or timer for an error the service cannot survive: it ends the loop, the
     stop path runs and the process exits non-zero (any other handler exception is counted and logged)."""
@@ -69,10 +73,13 @@ def default_worker_id() -> str:
     return f"{socket.gethostname()}-{os.getpid()}"
 
 
-def probe_work(iterations: int) -> int:
-    """A fixed single-threaded integer loop (the diagnostic probe's CPU task)."""
+def probe_work(iterations: int, check: Callable[[], None] = lambda: None) -> int:
+    """A fixed single-threaded integer loop (the diagnostic probe's CPU task), calling ``check``
+    every 10,000 iterations (a deadline stops it)."""
     acc = 0
     for i in range(iterations):
+        if i % 10_000 == 0:
+            check()
         acc = (acc * 31 + i) % 1_000_003
     return acc
 
@@ -99,6 +106,8 @@ class Service:
         self._started = time.monotonic()
         self._publishers: list[Publisher] = []
         self._beaters: list[threading.Thread] = []
+        self._deadline: float | None = None
+        """time.monotonic() past which the RPC being answered has no caller waiting (None: none)."""
         self._pools: list[WorkerPool] = []
         self._process = psutil.Process()
 
@@ -359,9 +368,15 @@ class Service:
 
     def _answer(self, route: _Route, request: Message, delivery: Delivery) -> None:
         query = delivery.query
+        self._deadline = None if delivery.budget_s is None else delivery.received + delivery.budget_s
         try:
+            self.check_deadline()  # a request that waited out its caller's budget in the inbox is not worked on
             reply = route.handler(request)
             reply_ok(query, reply)
+        except DeadlineExceeded as exc:
+            self.counters["expired"] += 1
+            event(self.log, logging.WARNING, "request past its deadline", method=route.name, detail=str(exc))
+            reply_error(query, "deadline", str(exc), self.instance)
         except BadRequest as exc:
             self.counters["rejected"] += 1
             event(self.log, logging.WARNING, "bad request", method=route.name, error=str(exc))
@@ -373,11 +388,19 @@ class Service:
             if isinstance(exc, ServiceFatal):
                 raise
         finally:
+            self._deadline = None
             query.drop()
+
+    def check_deadline(self) -> None:
+        """Raise :class:`DeadlineExceeded` when the RPC being answered is past its caller's deadline
+        (its caller has given up): a long handler calls it between steps, so it stops work nobody
+        waits for."""
+        if self._deadline is not None and time.monotonic() > self._deadline:
+            raise DeadlineExceeded(f"{time.monotonic() - self._deadline:.2f} s past the caller's deadline")
 
     def _probe(self, request: Probe) -> ProbeReply:
         return ProbeReply(payload=request.payload, worker=self.instance,
-                          checksum=probe_work(request.work_iterations))
+                          checksum=probe_work(request.work_iterations, self.check_deadline))
 
     # ------------------------------------------------------------ health
 

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -109,6 +111,9 @@ class Delivery:
     """The query to answer, for RPC deliveries."""
     key: str = ""
     """The key expression the sample was published on."""
+    budget_s: float | None = None
+    """For an RPC: the seconds the caller gave it from when it was sent (its attachment,
+    :func:`rpc_budget`); None: no deadline."""
 
 
 class Inbox:
@@ -229,7 +234,7 @@ class Bus:
         self._entities.append(queryable)
         start_pump(queryable.handler, self.inbox, route,
                    lambda q: Delivery(route, q.payload.to_bytes() if q.payload is not None else b"",
-                                      time.monotonic(), q, key=str(q.key_expr)))
+                                      time.monotonic(), q, key=str(q.key_expr), budget_s=rpc_budget(q)))
 
     def alive(self, key: str) -> zenoh.LivelinessToken:
         """Declare a liveliness token held until close."""
@@ -247,6 +252,24 @@ class Bus:
                 pass
         self._entities.clear()
         self.session.close()
+
+
+def budget_attachment(budget_s: float) -> bytes:
+    """The attachment an RPC query carries: the seconds its caller waits for it (little-endian
+    float64). Relative, so robot and workstation need no common clock."""
+    return struct.pack("<d", budget_s)
+
+
+def rpc_budget(query: zenoh.Query) -> float | None:
+    """A query's budget (:func:`budget_attachment`); None without one, or with a malformed one."""
+    attachment = query.attachment
+    if attachment is None:
+        return None
+    raw = attachment.to_bytes()
+    if len(raw) != 8:
+        return None
+    (budget,) = struct.unpack("<d", raw)
+    return budget if math.isfinite(budget) and budget > 0 else None
 
 
 def alive_now(session: zenoh.Session, key_expr: str, timeout_s: float = 1.0) -> set[str]:

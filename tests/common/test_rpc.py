@@ -10,7 +10,7 @@ from collections import Counter
 import pytest
 
 from common.config import DeploymentConfig, TransportConfig
-from common.rpc import NoWorkers, RemoteError, WorkerPool
+from common.rpc import NoWorkers, RemoteError, RpcTimeout, WorkerPool
 from common.rpc_messages import Probe, ProbeReply, RetrieveReply
 from common.transport import open_session
 from services.app.launcher import ServiceSpec, Stack
@@ -129,3 +129,27 @@ def test_a_hung_worker_is_routed_around_within_the_deadline(pool_stack):
         hung.send_signal(signal.SIGCONT)
         pool.close()
         session.close()
+
+
+def test_a_worker_stops_work_past_its_callers_deadline():
+    """The budget travels with the query: a probe of 10^9 iterations (minutes of work) stops when
+    its caller gives up, and the worker then serves the next request at once."""
+    stack = Stack(DeploymentConfig(robot="r1", scan="s1"), [ServiceSpec("stack_services:PoolWorker", instance="w0")],
+                  restart=False, extra_env={"PYTHONPATH": _support_path(), "OMP_NUM_THREADS": "1"})
+    stack.start()
+    session, pool = _pool(stack, attempts=1)
+    try:
+        started = time.monotonic()
+        with pytest.raises(RpcTimeout):
+            pool.call("probe", Probe(work_iterations=10**9), ProbeReply, timeout_s=1.0)
+        assert time.monotonic() - started < 1.5
+        time.sleep(0.3)  # the worker notices within 10,000 iterations
+        quick = time.monotonic()
+        assert pool.call("probe", Probe(payload=b"next"), ProbeReply, timeout_s=3.0).payload == b"next"
+        assert time.monotonic() - quick < 1.0, "the worker was still busy with the abandoned request"
+        log = (stack.log_dir / f"{stack.specs[0].label}.log").read_text()
+        assert "request past its deadline" in log and "method=probe" in log  # the worker stopped, and says so
+    finally:
+        pool.close()
+        session.close()
+        stack.stop()
