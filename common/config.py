@@ -53,6 +53,10 @@ class TransportConfig:
     """Path of a zenoh JSON5 config file; the fields above override its keys when set."""
     multicast_scouting: bool = False
     """Multicast discovery; off by default (explicit endpoints only)."""
+    max_message_bytes: int = 256 * 1024 * 1024 + 64 * 1024
+    """Largest Zenoh message this process takes in, bytes (Zenoh's own default is 1 GiB): the
+    codec's largest legal message (256 MiB) plus room for Zenoh's framing, so nothing bigger is
+    even buffered; a zenoh config file's smaller value is kept."""
 
 
 @dataclass

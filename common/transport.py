@@ -51,6 +51,10 @@ def zenoh_config(transport: TransportConfig) -> zenoh.Config:
     if transport.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(transport.listen)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(bool(transport.multicast_scouting)))
+    if transport.max_message_bytes < 1024:
+        raise ValueError(f"transport.max_message_bytes: expected >= 1024, got {transport.max_message_bytes}")
+    configured = json.loads(config.get_json("transport/link/rx/max_message_size"))
+    config.insert_json5("transport/link/rx/max_message_size", str(min(configured, transport.max_message_bytes)))
     check_listening(config, transport.mode)
     return config
 

@@ -15,7 +15,7 @@ from common import keys
 from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import NavGoal, RGBDFrame, RobotPose
-from common.transport import Bus, Inbox, Publisher, alive_now, wait_alive, zenoh_config
+from common.transport import Bus, Inbox, Publisher, alive_now, open_session, wait_alive, zenoh_config
 
 
 def test_zenoh_config_defaults_are_loopback_without_multicast():
@@ -23,6 +23,29 @@ def test_zenoh_config_defaults_are_loopback_without_multicast():
     assert json.loads(config.get_json("mode")) == "client"
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+
+
+def test_a_message_beyond_the_receive_limit_is_never_taken_in(router):
+    assert json.loads(zenoh_config(TransportConfig()).get_json("transport/link/rx/max_message_size")) == \
+        256 * 1024 * 1024 + 64 * 1024  # the codec's largest message and framing, not Zenoh's 1 GiB
+    small = open_session(TransportConfig(connect=[router.endpoint], max_message_bytes=1 << 20))
+    sender = open_session(TransportConfig(connect=[router.endpoint]))
+    heard: list[int] = []
+    small.declare_subscriber("limit/test", lambda sample: heard.append(len(sample.payload.to_bytes())))
+    time.sleep(0.5)
+    try:
+        for size in (2 << 20, 256 << 10):
+            sender.put("limit/test", bytes(size))
+        deadline = time.monotonic() + 5
+        while not heard and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+    finally:
+        sender.close()
+        small.close()
+    assert heard == [256 << 10]  # the 2 MiB message was dropped on the way in, the next one came
+    with pytest.raises(ValueError, match="max_message_bytes"):
+        zenoh_config(TransportConfig(max_message_bytes=10))
 
 
 def test_zenoh_config_rejects_unknown_mode():
