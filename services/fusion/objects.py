@@ -1,7 +1,9 @@
 """Tracked objects: per-instance partial clouds with category votes and versions (paper §3).
 
 Every frame, each detection is associated with a tracked object (:mod:`.association`) or starts
-a new one; its points join the object's cloud voxel by voxel (one point per voxel of
+a new one, except a fragment: a detection the one-to-one assignment left over that lies within
+(``fragment_min_contact``) an object another detection of the frame took, with agreeing
+categories, is the same instance split in two by the segmenter and joins that object too; its points join the object's cloud voxel by voxel (one point per voxel of
 ``voxel_m``; when a cloud outgrows ``max_points`` its voxel grows until it fits, so the memory per
 object is bounded) and its score, spread over its category distribution, joins the object's votes. Once per view
 (:meth:`ObjectTracker.finalize_view`) the clouds that changed are cleaned by statistical outlier
@@ -14,8 +16,14 @@ side; parts above one another, a plant's pot and foliage, stay one object). Merg
 objects: a pair merges when the association score of one against the other (surface contact or
 box overlap, times the agreement of both objects' category votes) reaches ``merge_min_score``,
 under a cannot-link rule: objects detected in the same frame are distinct instances (a segmenter
-gives one label per instance and the assignment is one-to-one), so they never merge. A duplicate
-of one instance is never co-observed with it, while adjacent instances usually are.
+gives one label per instance and the assignment is one-to-one), so they do not merge on contact
+or box overlap. A duplicate of one instance is never co-observed with it, while adjacent
+instances usually are. A learned segmenter does split an instance now and then, so the rule
+yields to containment: co-observed objects merge when one lies within the other
+(``fragment_min_contact``) and their categories agree (``fragment_min_agreement``); adjacent
+instances touch along an interface only. The scene state reports the objects seen in
+``report_min_frames`` frames or holding ``report_min_points`` points; the others are tracked
+until they qualify (a one-frame blip of the segmenter is no object).
 
 An object's ``version`` changes only when its cloud changes materially (more than
 ``version_change_fraction`` of its coarse voxels gained or lost since the last version, or its box
@@ -78,6 +86,19 @@ class ObjectConfig:
     merge_min_score: float = 0.15
     """Never co-observed objects merge when their association score, either way round and with the
     category cue from both objects' votes, reaches this."""
+    fragment_min_contact: float = 0.9
+    """A detection whose coarse voxels touch an object's for at least this fraction lies within it:
+    when another detection of the same frame took that object, it is a fragment of the same instance
+    (the segmenter split it) and joins it too; and an object lying within another merges with it even
+    when both were detected in one frame (the cannot-link rule yields to containment)."""
+    fragment_min_agreement: float = 0.5
+    """... when the two category distributions agree at least this much (Bhattacharyya coefficient),
+    so that a cushion-like part of another category stays apart."""
+    report_min_frames: int = 2
+    """Objects detected in fewer frames and smaller than ``report_min_points`` are tracked but not
+    reported (a one-frame blip of the segmenter is no object until it is seen again)..."""
+    report_min_points: int = 1000
+    """... while an object this large seen once is (a whole face in one view)."""
     min_object_points: int = 50
     """Objects left with fewer points after cleaning are dropped."""
     version_change_fraction: float = 0.1
@@ -149,6 +170,11 @@ class TrackedObject:
         return obj
 
 
+def _distribution(detection: Detection) -> dict[str, float]:
+    """A detection's category distribution (all of it on its category when it gives none)."""
+    return detection.category_scores or {detection.category: 1.0}
+
+
 def _new_object(object_id: int, points: np.ndarray, coarse_keys: np.ndarray, voxel_m: float) -> TrackedObject:
     keys, cloud = voxel_downsample(points, voxel_m)
     lower, upper = column_bounds(cloud)
@@ -174,8 +200,9 @@ class ObjectTracker:
         tracked = list(self.objects.values())
         scores = association_scores(footprints, [d.category for d in usable], [o.footprint for o in tracked],
                                     [o.probabilities() for o in tracked], config.association)
-        assignment = assign(scores, config.association.min_score)
+        assignment = self._join_fragments(assign(scores, config.association.min_score), usable, footprints, tracked)
         labels_to_ids: dict[int, int] = {}
+        detected: set[int] = set()
         for detection, footprint, index in zip(usable, footprints, assignment.tolist(), strict=True):
             if index >= 0:
                 obj = tracked[index]
@@ -185,14 +212,43 @@ class ObjectTracker:
                 self.next_id += 1
                 self._cap(obj)
                 self.objects[obj.id] = obj
-            for category, probability in (detection.category_scores or {detection.category: 1.0}).items():
+            for category, probability in _distribution(detection).items():
                 obj.votes[category] = obj.votes.get(category, 0.0) + detection.score * probability
-            obj.n_frames += 1
+            if obj.id not in detected:
+                obj.n_frames += 1
+                detected.add(obj.id)
             labels_to_ids[detection.label] = obj.id
         seen = set(labels_to_ids.values())
         for object_id in seen:
             self.objects[object_id].coobserved |= seen - {object_id}
         return labels_to_ids
+
+    def _join_fragments(self, assignment: np.ndarray, detections: list[Detection], footprints: list[Footprint],
+                        tracked: list[TrackedObject]) -> np.ndarray:
+        """``assignment`` with each unassigned detection that lies within an object another detection
+        of the frame took (``fragment_min_contact``, ``fragment_min_agreement``) given to that object."""
+        config = self.config
+        taken = sorted(set(assignment[assignment >= 0].tolist()))
+        joined = assignment.copy()
+        for d in np.flatnonzero(assignment < 0).tolist():
+            best, best_contact = -1, config.fragment_min_contact
+            for index in taken:
+                obj = tracked[index]
+                if box_gaps(footprints[d].lower[None], footprints[d].upper[None], obj.lower[None],
+                            obj.upper[None])[0, 0] > config.association.gate_m:
+                    continue
+                contact = touching_fraction(footprints[d].coarse_keys, obj.coarse_keys)
+                if (contact >= best_contact and distribution_agreement(_distribution(detections[d]), obj.probabilities())
+                        >= config.fragment_min_agreement):
+                    best, best_contact = index, contact
+            joined[d] = best
+        return joined
+
+    def reported(self) -> list[TrackedObject]:
+        """The objects the scene state holds, by id: those detected in ``report_min_frames`` frames or
+        holding ``report_min_points`` points."""
+        return [obj for obj in sorted(self.objects.values(), key=lambda o: o.id)
+                if obj.n_frames >= self.config.report_min_frames or len(obj.points) >= self.config.report_min_points]
 
     def _absorb(self, obj: TrackedObject, points: np.ndarray, coarse_keys: np.ndarray) -> None:
         """Add the points of voxels ``obj`` does not hold yet."""
@@ -280,7 +336,7 @@ class ObjectTracker:
             for category, vote in gone.votes.items():
                 keep.votes[category] = keep.votes.get(category, 0.0) + vote
             keep.n_frames += gone.n_frames
-            keep.coobserved |= gone.coobserved
+            keep.coobserved |= gone.coobserved - {keep.id}
             for other in gone.coobserved:
                 self.objects[other].coobserved.add(keep.id)
             self._forget(gone.id)
@@ -299,13 +355,15 @@ class ObjectTracker:
         best, best_score = None, config.merge_min_score
         for i, j in zip(*np.nonzero(np.triu(near, k=1)), strict=True):
             a, b = tracked[i], tracked[j]
-            if b.id in a.coobserved:
-                continue
-            geometry = max(touching_fraction(a.coarse_keys, b.coarse_keys),
-                           touching_fraction(b.coarse_keys, a.coarse_keys),
-                           association.box_weight * min(max(overlaps[i, j], overlaps[j, i]), 1.0))
+            contact = max(touching_fraction(a.coarse_keys, b.coarse_keys), touching_fraction(b.coarse_keys, a.coarse_keys))
             agreement = distribution_agreement(a.probabilities(), b.probabilities())
-            score = geometry * (1.0 - association.category_weight + association.category_weight * agreement)
+            if b.id in a.coobserved:
+                if contact < config.fragment_min_contact or agreement < config.fragment_min_agreement:
+                    continue
+                score = contact * agreement
+            else:
+                geometry = max(contact, association.box_weight * min(max(overlaps[i, j], overlaps[j, i]), 1.0))
+                score = geometry * (1.0 - association.category_weight + association.category_weight * agreement)
             if score >= best_score:
                 best, best_score = (a, b), score
         return best

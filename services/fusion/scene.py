@@ -147,7 +147,7 @@ class SceneFusion:
         """The SceneState message of the memory as it is now."""
         objects = [ObjectState(id=obj.id, category_scores=obj.probabilities(), points=obj.points.copy(),
                                version=obj.version, n_frames=obj.n_frames)
-                   for obj in sorted(self.tracker.objects.values(), key=lambda o: o.id)]
+                   for obj in self.tracker.reported()]
         return SceneState(iteration=iteration, grid=self.occupancy.grid(), layout=layout, objects=objects,
                           robot_pose=RobotPose(x=pose.x, y=pose.y, yaw=pose.yaw), bytes_held=self.bytes_held)
 

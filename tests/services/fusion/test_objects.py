@@ -16,6 +16,7 @@ from services.fusion.intake import Detection
 from services.fusion.localisation import LocalisationConfig
 from services.fusion.objects import ObjectConfig, ObjectTracker
 from services.fusion.scene import FusionConfig, SceneFusion
+from services.fusion.voxels import voxel_downsample
 
 EXACT_POSES = FusionConfig(localisation=LocalisationConfig(enabled=False))
 """The room scans' poses are exact: what is tested here is not the registration (test_localisation.py)."""
@@ -94,6 +95,59 @@ def test_objects_detected_in_one_frame_never_merge():
     tracker.integrate([detection(face(*BOX, 1, "low"), label=1), detection(face(*overlapping, 1, "low"), label=2)])
     tracker.finalize_view()
     assert len(tracker.objects) == 2
+
+
+def test_an_object_split_in_two_by_the_segmenter_stays_one_object():
+    """Two labels on one box in one frame: the one the assignment leaves over lies within the
+    object the other took (contact 1.0 >= fragment_min_contact), so both join it."""
+    tracker = ObjectTracker()
+    front = face(*BOX, 1, "low")
+    tracker.integrate([detection(front, label=1)])
+    left, right = front[front[:, 0] < 0.3], front[front[:, 0] >= 0.3]
+    assert tracker.integrate([detection(left, label=5), detection(right, label=6)]) == {5: 1, 6: 1}
+    [obj] = tracker.objects.values()
+    assert obj.n_frames == 2 and obj.coobserved == set()
+    assert obj.probabilities() == {"cabinet": 1.0}
+
+
+def test_halves_first_seen_as_two_objects_merge_once_one_lies_within_the_other():
+    """The first frame splits the box in two labels (two co-observed objects); the next sees it
+    whole and it joins one half, which now holds the other: containment overrides the cannot-link."""
+    tracker = ObjectTracker()
+    front = face(*BOX, 1, "low")
+    left, right = front[front[:, 0] < 0.3], front[front[:, 0] >= 0.3]
+    assert tracker.integrate([detection(left, label=1), detection(right, label=2)]) == {1: 1, 2: 2}
+    tracker.integrate([detection(front, label=1)])
+    tracker.finalize_view()
+    [obj] = tracker.objects.values()
+    assert obj.id == 1 and obj.n_frames == 3
+    np.testing.assert_allclose(obj.upper[0] - obj.lower[0], 0.6, atol=ObjectConfig().voxel_m)
+
+
+def test_two_touching_boxes_of_one_category_stay_two_objects():
+    left = ([0.0, 0.0, 0.0], [0.6, 0.4, 0.8])
+    right = ([0.6, 0.0, 0.0], [1.2, 0.4, 0.8])  # touching: no gap at all
+    tracker = ObjectTracker()
+    fronts = [detection(face(*left, 1, "low"), label=1), detection(face(*right, 1, "low"), label=2)]
+    assert tracker.integrate(fronts) == {1: 1, 2: 2}
+    tracker.integrate([detection(face(*right, 0, "high"), label=3)])  # the right box's outer side, alone
+    tracker.finalize_view()
+    assert sorted(tracker.objects) == [1, 2]
+    assert tracker.objects[1].upper[0] <= 0.6 + 1e-6 and tracker.objects[2].lower[0] >= 0.6 - 1e-6
+    assert tracker.objects[2].upper[1] - tracker.objects[2].lower[1] == pytest.approx(0.4, abs=0.02)
+
+
+def test_a_one_frame_blip_is_not_reported_until_seen_again():
+    tracker = ObjectTracker()
+    blip = face([2.0, 0.0, 0.3], [2.2, 0.0, 0.5], 1, "low")  # 21 x 21 points: below report_min_points
+    whole = face(*BOX, 1, "low")  # 61 x 81 points: reported after one frame
+    assert len(blip) < ObjectConfig().report_min_points <= len(voxel_downsample(whole, ObjectConfig().voxel_m)[0])
+    tracker.integrate([detection(whole, label=1), detection(blip, label=2, category="lamp")])
+    tracker.finalize_view()
+    assert sorted(tracker.objects) == [1, 2]
+    assert [obj.id for obj in tracker.reported()] == [1]
+    tracker.integrate([detection(blip + 0.003, label=7, category="lamp")])
+    assert [obj.id for obj in tracker.reported()] == [1, 2]
 
 
 def test_a_cloud_that_falls_apart_is_split_and_debris_dropped():
