@@ -2,18 +2,20 @@
 
 Odometry drifts; the map must not. Fusion keeps a point map of what it integrated (voxel-thinned,
 with normals) and registers every frame against it by point-to-plane ICP, coarse to fine,
-starting from the odometry pose moved by the current correction. The
+starting from the odometry pose moved by the current correction. The registration is weighed
+against odometry's prediction by their uncertainties (:mod:`services.fusion.pose_prior`, a planar
+Kalman filter), so a registration moves the pose only as far as it knows more than odometry. The
 result is the map-to-odometry correction ``T_map_odom`` (planar for a ground robot: x, y, yaw),
 which fusion applies to what it integrates and publishes for capture to apply to the planner's
 goals. The ICP is our own (numpy and scipy's k-d tree: deterministic, so a restored checkpoint
-continues exactly as the scan would have). A registration is rejected, and odometry with the previous correction kept, when it is
-poor (low fitness, high residual), degenerate (the correspondences do not pin down every degree of
-freedom: a bare wall lets the camera slide along it; judged by the smallest eigenvalue of the
-point-to-plane information matrix), or when it would jump further than odometry can drift in a
-view. Frame-to-model only: with one frame per view, consecutive frames are metres apart, so
-frame-to-frame RGB-D odometry adds nothing the model does not give.
+continues exactly as the scan would have). A registration is rejected, and the prediction kept,
+when it is poor (low fitness, high residual), degenerate (the correspondences do not pin down
+every degree of freedom: a bare wall lets the camera slide along it; judged by the eigenvalues of
+the point-to-plane information matrix), or further from the prediction than both can err (a
+chi-square gate). A frame that contradicts the map at a pose odometry no longer vouches for is
+kept out of the map. Frame-to-model only: consecutive frames overlap, so frame-to-frame RGB-D
+odometry adds nothing the model does not give.
 """
-
 from __future__ import annotations
 
 from dataclasses import dataclass, field
