@@ -96,14 +96,22 @@ ROS_ACTIONS = _ros("navigate_to_pose/_action/send_goal", "navigate_to_pose/_acti
 """Nav2's NavigateToPose as the bridge serves it: capture queries, the bridge serves."""
 
 
+def _schema(role: str) -> str:
+    """The schema queryables of every instance of ``role`` (see :func:`common.keys.schema`)."""
+    return f"{keys.ROOT}/schema/{role}/{ANY}"
+
+
 def _expert(role: str) -> Grant:
-    """An expert worker: serves its methods under ``recompose/rpc/<role>/**``, holds its token."""
-    return Grant(publishes=(_health(role),), serves=(_rpc(role),), tokens=(_workers_alive(role),))
+    """An expert worker: serves its methods under ``recompose/rpc/<role>/**`` and its schema,
+    holds its token."""
+    return Grant(publishes=(_health(role),), serves=(_rpc(role), _schema(role)), tokens=(_workers_alive(role),))
 
 
-def _per_robot(role: str, publishes: tuple[str, ...] = (), **traffic: tuple[str, ...]) -> Grant:
-    """A per-robot service: its own traffic, plus its health and its liveliness token."""
-    return Grant(publishes=publishes + (_health(role),), tokens=(_robot_alive(role),), **traffic)
+def _per_robot(role: str, publishes: tuple[str, ...] = (), serves: tuple[str, ...] = (),
+               **traffic: tuple[str, ...]) -> Grant:
+    """A per-robot service: its own traffic, plus its health, its schema and its liveliness token."""
+    return Grant(publishes=publishes + (_health(role),), serves=serves + (_schema(role),),
+                 tokens=(_robot_alive(role),), **traffic)
 
 
 TRAFFIC: dict[str, Grant] = {
@@ -119,7 +127,7 @@ TRAFFIC: dict[str, Grant] = {
                           publishes=_topics(keys.NAV_GOAL, keys.RECOMPOSITION, keys.INTEREST, keys.SCAN_DONE,
                                             keys.PLANNER_HEARTBEAT),
                           subscribes=_topics(keys.FUSION_STATE, keys.NAV_STATUS, keys.OPERATOR_COMMAND),
-                          queries=_topics(keys.FUSION_STATE) + (_rpc("perception"), _rpc("retrieval")),
+                          queries=_topics(keys.FUSION_STATE) + (_rpc("perception"), _rpc("retrieval"), keys.SCHEMAS),
                           watches=(_robot_alive(ANY), _workers_alive("perception"),
                                    _workers_alive("retrieval"))),
     "recorder": _per_robot("recorder", subscribes=_topics("**")),

@@ -71,6 +71,15 @@ def workers_alive(service: str) -> str:
     return f"{ROOT}/alive/{check_name(service, 'service')}/*"
 
 
+def schema(service: str, instance: str) -> str:
+    """Queryable of one service instance's message schema versions (common.schema)."""
+    return f"{ROOT}/schema/{check_name(service, 'service')}/{check_name(instance, 'instance')}"
+
+
+SCHEMAS = f"{ROOT}/schema/**"
+"""Every service instance's schema queryable."""
+
+
 def worker_of(alive_key: str) -> str:
     """The worker name at the end of a worker liveliness key."""
     return str(alive_key).rsplit("/", 1)[-1]

@@ -35,7 +35,7 @@ from typing import Any, ClassVar
 import numpy as np
 import psutil
 
-from common import keys
+from common import keys, schema
 from common.codec import Message, MessageError, decode, encode
 from common.config import DeploymentConfig
 from common.logs import event
@@ -222,6 +222,7 @@ class Service:
             self.serve("probe", Probe, self._probe)
         self._health = self.bus.publisher(keys.health(self.name, self._health_instance()))
         self.every(self.deployment.health_period_s, self.publish_health)
+        self.bus.answer(keys.schema(self.name, self._health_instance()), schema.answer(self.name, self.instance))
         self.bus.alive(keys.robot_alive(self.robot, self.name) if self.per_robot
                        else keys.worker_alive(self.name, self.instance))
         self.on_start()

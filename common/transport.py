@@ -240,6 +240,10 @@ class Bus:
                    lambda q: Delivery(route, q.payload.to_bytes() if q.payload is not None else b"",
                                       time.monotonic(), q, key=str(q.key_expr), budget_s=rpc_budget(q)))
 
+    def answer(self, key: str, payload: bytes) -> None:
+        """Answer every query on ``key`` with ``payload``, on Zenoh's thread (a constant answer)."""
+        self._entities.append(self.session.declare_queryable(key, lambda query: query.reply(key, payload)))
+
     def alive(self, key: str) -> zenoh.LivelinessToken:
         """Declare a liveliness token held until close."""
         token = self.session.liveliness().declare_token(key)

@@ -4,7 +4,8 @@ It starts the scan with goal 0 (capture in place) once capture, fusion and at le
 each expert pool are alive, then on every SceneState k publishes Recomposition(k), Interest(k)
 and NavGoal(k+1) or ScanDone. On start it first asks fusion for its latest state (a Zenoh query
 on ``fusion/state``), so a restarted planner resumes the scan where it stood instead of sending
-goal 0 again. NavStatus "failed" marks a target to avoid; a goal no NavStatus answers is sent
+goal 0 again. It does not start while a peer speaks another message schema (common.schema).
+NavStatus "failed" marks a target to avoid; a goal no NavStatus answers is sent
 again after ``goal_resend_s``, and a view whose SceneState does not come within
 ``state_watchdog_s`` is taken from fusion's latest state, or taken again. A heartbeat goes out
 every ``heartbeat_period_s`` from a thread of its own (capture stops a moving base when it falls
@@ -21,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import keys
+from common import keys, schema
 from common.catalog import Catalog
 from common.codec import MessageError, decode
 from common.config import service_config
@@ -118,6 +119,13 @@ class PlannerService(Service):
         missing += [pool.service for pool in (self.perception, self.retrieval) if not pool.workers()]
         if missing:
             self.counters["waiting_for_stack"] += 1
+            return
+        conflicts = schema.mismatches(self.bus.session)
+        if conflicts:
+            self.counters["schema_conflicts"] += 1
+            if self.counters["schema_conflicts"] in (1, 20) or self.counters["schema_conflicts"] % 120 == 0:
+                event(self.log, logging.ERROR, "not starting the scan: peers speak another message schema "
+                      "(upgrade robot and workstation together)", conflicts="; ".join(conflicts))
             return
         latest = self.latest_state()
         if latest is not None:

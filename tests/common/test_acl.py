@@ -52,12 +52,14 @@ def test_only_experts_serve_rpc_and_hold_worker_tokens():
         assert any(k.startswith("recompose/rpc/") for k in grant.serves) == expert
         assert any(k.startswith("recompose/alive/") for k in grant.tokens) == expert
         if expert:
-            assert grant.serves == (f"recompose/rpc/{role}/**",) and grant.tokens == (f"recompose/alive/{role}/*",)
+            assert grant.serves == (f"recompose/rpc/{role}/**", f"recompose/schema/{role}/*")
+            assert grant.tokens == (f"recompose/alive/{role}/*",)
 
 
 def test_the_recorder_only_reads():
     recorder = acl.TRAFFIC["recorder"]
-    assert recorder.publishes == ("recompose/health/recorder/*",) and not recorder.serves and not recorder.queries
+    assert recorder.publishes == ("recompose/health/recorder/*",) and not recorder.queries
+    assert recorder.serves == ("recompose/schema/recorder/*",)  # its schema versions, nothing else
 
 
 def test_for_robot_narrows_per_robot_keys_only():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -139,3 +140,29 @@ def test_a_view_fusion_lost_is_taken_again_and_the_scan_goes_on(tiny_catalog, tm
     assert sorted(r.iteration for r in seen[keys.RECOMPOSITION])[:2] == [0, 1]
     (done,) = seen[keys.SCAN_DONE]
     assert done.iterations == 2
+
+
+def test_no_scan_starts_while_a_peer_speaks_another_schema(tiny_catalog, tmp_path):
+    from common import schema
+
+    env = _env(tiny_catalog, tmp_path)
+    with Stack(_deployment(tiny_catalog.root), _specs(0.0, {}), restart=False, extra_env=env) as stack:
+        peer = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        old = {**schema.versions(), "NavGoal": 0}
+        key = keys.schema("capture", "r1-7")
+        conflicting = peer.declare_queryable(key, lambda query: query.reply(key, json.dumps({"versions": old}).encode()))
+        bus = Bus(open_session(TransportConfig(connect=[stack.router.endpoint])), "r1", "s1")
+        bus.subscribe(keys.topic("r1", keys.NAV_GOAL), keys.NAV_GOAL, capacity=8)
+        time.sleep(0.5)
+        (tmp_path / "go").touch()
+        try:
+            assert bus.inbox.get(timeout=4.0) is None, "a goal went out while a peer's schema differs"
+            log = (stack.log_dir / "planner.log").read_text()
+            assert "not starting the scan: peers speak another message schema" in log
+            assert "recompose/schema/capture/r1-7: NavGoal v0 (ours v1)" in log
+            conflicting.undeclare()
+            delivery = bus.inbox.get(timeout=10.0)  # the peer is gone: the scan starts
+            assert delivery is not None and decode(delivery.payload, NavGoal).iteration == 0
+        finally:
+            bus.close()
+            peer.close()
