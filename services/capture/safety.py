@@ -201,11 +201,11 @@ class Safety:
             self.rejected += 1
             event(log, logging.WARNING, "e-stop message rejected", error=str(exc), count=self.rejected)
             return
+        was_engaged, self.e_stop_engaged = self.e_stop_engaged, engaged  # before the hold: a resume now keeps it
         if engaged:
             self.gate.hold("e-stop")
-        elif self.e_stop_engaged:
+        elif was_engaged:
             event(log, logging.WARNING, "e-stop released: the base moves again after `recompose scan resume`")
-        self.e_stop_engaged = engaged
 
     def _watch(self) -> None:
         while not self._stop.wait(WATCH_PERIOD_S):
