@@ -59,7 +59,10 @@ import json, sys
 report, build_s, scan_s = json.load(open(sys.argv[1])), int(sys.argv[2]), int(sys.argv[3])
 figures = {k: report[k] for k in ("CA", "PA", "PE", "GE", "n_gt", "n_pred")}
 print(f"image build {build_s} s, scan {scan_s} s under compose{' over mTLS + ACL' if sys.argv[4] else ''}: {figures}")
-if not report["n_pred"] or report["CA"] is None or report["CA"] < 0.5:
+# A sanity bound, not a benchmark: the default learned masks average CA 0.58 on the test split
+# (README, Results) and room 0 gets 0.46, exactly what `recompose demo --seed 0` gets in one
+# process; a stack that loses messages or frames writes nothing or a far worse scene.
+if not report["n_pred"] or report["CA"] is None or report["CA"] < 0.3:
     sys.exit("FAIL: the recomposition does not resemble the room")
 print("PASS")
 PY

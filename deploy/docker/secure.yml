@@ -7,11 +7,13 @@
 # the experts serve RPCs, the recorder only reads). Every service then joins with its own role's
 # certificate; nothing is served in plain TCP. `deploy/docker/check.sh` runs it with SECURE=1.
 #
-# Known gap: in `SECURE=1 deploy/docker/check.sh` the whole scan runs over TLS (every goal, frame,
-# view, state and expert call gets through, the planner ends the scan), but the recorder receives
-# none of the planner's recompositions and not its scan-done, so no outputs are written and the
-# check fails; capture's frames do reach it. The same roles and ACL pass the loopback tests in
-# tests/common/test_acl.py, including a recorder subscribed before the planner joins.
+# `SECURE=1 deploy/docker/check.sh` passes: the whole scan runs over TLS with the ACL, and the
+# recorder gets every topic it gets in plain TCP (each recomposition, the scan's end) and writes
+# the outputs. Room 0, 2 + 2 expert workers, 2 CPU cores shared with another job: 157-170 s of
+# scanning, CA 0.462, PA 0.154, 12 objects of 13, the very figures of the plain stack and of
+# `recompose demo --seed 0`. (Before b943230 the planner's recompositions and scan-done never
+# left it: common/acl.py readers_of.) The same roles and ACL are tested on loopback in
+# tests/common/test_acl.py.
 
 x-secure-service: &secure-service
   depends_on:
