@@ -9,10 +9,10 @@
 #
 # `SECURE=1 deploy/docker/check.sh` passes: the whole scan runs over TLS with the ACL, and the
 # recorder gets every topic it gets in plain TCP (each recomposition, the scan's end) and writes
-# the outputs. Room 0, 2 + 2 expert workers, 2 CPU cores shared with another job: 157-170 s of
-# scanning, CA 0.462, PA 0.154, 12 objects of 13, the very figures of the plain stack and of
-# `recompose demo --seed 0`. (Before b943230 the planner's recompositions and scan-done never
-# left it: common/acl.py readers_of.) The same roles and ACL are tested on loopback in
+# the outputs. Room 0 at 01d3f16, 2 + 2 expert workers, 2 CPU cores shared with another job:
+# 121 s of scanning, CA 0.308, PA 0.154, 9 objects for 13, the very figures of the plain stack
+# and of `recompose demo --seed 0`. (Before b943230 the planner's recompositions and scan-done
+# never left it: common/acl.py readers_of.) The same roles and ACL are tested on loopback in
 # tests/common/test_acl.py.
 
 x-secure-service: &secure-service
