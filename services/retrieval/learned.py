@@ -71,8 +71,11 @@ class LearnedConfig:
     """Candidates taken from the embedding into occupancy matching (module docstring)."""
     similarity_weight: float = 1.0
     """Weight of the embedding term (1 − cosine similarity at each turn) added to the ranking error."""
-    prior_weight: float = 0.05
-    """Weight of log(category prior) added to the cosine similarity before the top-k."""
+    prior_weight: float = 0.3
+    """Weight of log(category prior) added to the cosine similarity before the top-k: how much the
+    segmenter's category (fusion's votes) counts against shape alone. 0.3, not 0.05: with the
+    learned masks shape overrode fusion's category for 7 of 27 objects, wrongly for 5 (training
+    rooms 1,000,005 and 1,000,008: CA 0.643 / 0.650 at 0.05, 0.786 / 0.900 at 0.3, PA unchanged)."""
     scan_subsets: int = 4
     """Random point subsets encoded per scan and turn, averaged."""
     keep_observed: bool = True
