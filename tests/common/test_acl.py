@@ -230,6 +230,21 @@ MATRIX = [
     ("watch", "planner", "perception", "recompose/alive/perception/{w}", ALLOW),
     ("watch", "capture", "perception", "recompose/alive/perception/{w}", DENY),
     ("watch", "intruder", "perception", "recompose/alive/perception/{w}", DENY),
+    ("put", "operator", "capture", "recompose/{r}/operator/command", ALLOW),
+    ("put", "capture", "operator", "recompose/{r}/operator/state", ALLOW),
+    ("put", "operator", "capture", "recompose/{r}/nav/goal", DENY),
+    ("put", "intruder", "capture", "recompose/{r}/operator/command", DENY),
+    ("put", "recorder", "capture", "recompose/{r}/operator/command", DENY),
+    ("put", "planner", "capture", "recompose/{r}/planner/heartbeat", ALLOW),
+    ("put", "fusion", "capture", "recompose/{r}/planner/heartbeat", DENY),
+    ("put", "capture", "bridge", "{r}/cmd_vel", ALLOW),
+    ("put", "bridge", "capture", "{r}/odom", ALLOW),
+    ("put", "bridge", "capture", "{r}/e_stop", ALLOW),
+    ("put", "planner", "bridge", "{r}/cmd_vel", DENY),
+    ("put", "intruder", "bridge", "{r}/cmd_vel", DENY),
+    ("put", "bridge", "fusion", "recompose/{r}/sensor/rgbd", DENY),
+    ("serve", "bridge", "capture", "{r}/navigate_to_pose/_action/send_goal", ALLOW),
+    ("query", "planner", "bridge", "{r}/navigate_to_pose/_action/send_goal", DENY),
 ]
 
 
