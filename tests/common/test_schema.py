@@ -48,8 +48,11 @@ def test_a_peer_of_another_version_is_named_and_an_unknown_type_is_no_conflict(r
 def test_every_service_answers_with_its_schema(router, client):
     service = Service(DeploymentConfig(robot="r1", scan="s1", transport=TransportConfig(connect=[router.endpoint])))
     service.start(bus=Bus(open_session(TransportConfig(connect=[router.endpoint])), "r1", "s1"))
+    deadline = time.monotonic() + 10
     try:
-        replies = [r.ok for r in client.get(keys.schema("service", "r1-0"), timeout=2.0) if r.ok is not None]
+        replies = []
+        while not replies and time.monotonic() < deadline:  # until the queryable reaches the router
+            replies = [r.ok for r in client.get(keys.schema("service", "r1-0"), timeout=1.0) if r.ok is not None]
     finally:
         service.close()
     (answer,) = replies

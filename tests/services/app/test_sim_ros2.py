@@ -234,8 +234,11 @@ def test_the_camera_reads_as_realsense2_cameras_with_the_simulators_k(sim_robot,
 def test_a_short_scan_through_ros2_messages_scores_as_the_plain_demo(tiny_catalog, tmp_path):
     from services.app.scan import DemoConfig, run_demo
 
+    # The same robot both ways: exact odometry (the drift draws differ between the two bases) and
+    # the fixed mount's tilt for the look-around, so only the transport differs.
     settings = {"seed": SEED, "max_views": 3, "renderer": "raycast", "catalog": tiny_catalog.root,
-                "timeout_s": 300}
+                "timeout_s": 300, "odometry_model": "perfect",
+                "services": {"planner": {"nbv": {"look_around": {"pitch_deg": RobotConfig().camera_pitch_deg}}}}}
     plain = run_demo(DemoConfig(out=tmp_path / "plain", **settings))
     ros2 = run_demo(DemoConfig(out=tmp_path / "ros2", robot_bridge="ros2", **settings))
     assert ros2["robot_bridge"] == "ros2" and ros2["done_reason"] == plain["done_reason"]
