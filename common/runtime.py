@@ -142,21 +142,13 @@ class Service:
         capture drives). ``handler`` must be quick and thread-safe; bad input is counted, logged
         and survived as in the loop (a :class:`ServiceFatal` too: it cannot end the loop from here)."""
         key = keys.topic(self.robot, topic)
+        route = f"now:{key}"  # its own route: the loop's inbox never sees these deliveries
+        self._routes[route] = _Route("topic", topic, msg_type, handler, any_scan)
 
         def deliver(sample: Any) -> None:
-            self.counters["received"] += 1
             try:
-                msg = decode(sample.payload.to_bytes(), msg_type)
-            except MessageError as exc:
-                self.counters["rejected"] += 1
-                event(self.log, logging.WARNING, "rejected message", route=topic, error=str(exc))
-                return
-            if not any_scan and msg.header.scan != self.scan:
-                self.counters["stale"] += 1
-                return
-            try:
-                handler(msg)
-            except Exception as exc:
+                self.dispatch(Delivery(route, sample.payload.to_bytes(), time.monotonic(), key=str(sample.key_expr)))
+            except ServiceFatal as exc:  # Zenoh's thread cannot end the loop
                 self._failed(exc, f"handler for {topic}")
 
         self._require_bus().listen(key, deliver)

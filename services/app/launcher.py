@@ -195,6 +195,7 @@ class Stack:
             self.stop()
             raise
         if self.policy.health_timeout_s > 0:
+            self._health_labels = {self.health_key(spec): spec.label for spec in self.specs}
             self._health_listener = self.router.session.declare_subscriber(f"{keys.ROOT}/health/**", self._on_health)
         self._monitor = threading.Thread(target=self._watch, name="stack-monitor", daemon=True)
         self._monitor.start()
@@ -221,10 +222,9 @@ class Stack:
         return keys.health(cls.name, instance)
 
     def _on_health(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        for spec in self.specs:
-            if self.health_key(spec) == key:
-                self._health_seen[spec.label] = time.monotonic()
+        label = self._health_labels.get(str(sample.key_expr))
+        if label is not None:
+            self._health_seen[label] = time.monotonic()
 
     def alive_key(self, spec: ServiceSpec) -> str:
         """The liveliness token that says ``spec`` is up."""

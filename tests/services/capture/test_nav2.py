@@ -10,6 +10,7 @@ import sys
 import threading
 import time
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -126,15 +127,26 @@ def open_base(client, **config) -> Nav2Base:
     return Nav2Base(Nav2BaseConfig(namespace="bot", connect_timeout_s=15.0, **config), client)
 
 
+@contextmanager
+def base_on_fake_nav2(router: EmbeddedRouter, client, options: tuple[str, ...], **config):
+    """A fake Nav2 started with ``options`` and a base on it (``config``), both stopped on exit."""
+    process = start_fake_nav2(router, *options)
+    try:
+        base = open_base(client, **config)
+        try:
+            yield base
+        finally:
+            base.close()
+    finally:
+        stop_process(process)
+
+
 @pytest.fixture
 def nav2(router, client):
     """A jazzy fake Nav2 whose goals in x, y in [2, 3] x [-1, 1] are aborted, and a base on it."""
-    process = start_fake_nav2(router, "--distro", "jazzy", "--forbidden", "2", "-1", "3", "1",
-                              "--speed-mps", "1.5")
-    base = open_base(client, distro="jazzy")
-    yield base
-    base.close()
-    stop_process(process)
+    options = ("--distro", "jazzy", "--forbidden", "2", "-1", "3", "1", "--speed-mps", "1.5")
+    with base_on_fake_nav2(router, client, options, distro="jazzy") as base:
+        yield base
 
 
 def test_two_goals_are_reached_within_a_decimetre(nav2):
@@ -160,18 +172,14 @@ def test_an_aborted_goal_is_not_reached_and_says_nav2s_reason(nav2):
 
 
 def test_a_goal_outside_the_geofence_is_refused_before_anything_is_sent(router, client):
-    process = start_fake_nav2(router, "--distro", "humble")
-    base = open_base(client, distro="humble", geofence=[[-1, -1], [2, -1], [2, 2], [-1, 2]])
-    try:
+    fence = [[-1, -1], [2, -1], [2, 2], [-1, 2]]
+    with base_on_fake_nav2(router, client, ("--distro", "humble"), distro="humble", geofence=fence) as base:
         started = time.monotonic()
         move = base.move(np.array([[1.0, 0.0], [3.0, 0.0]]), None, None)
         assert not move.reached and move.detail == "refused before moving: the goal (3.00, 0.00) is outside the geofence"
         assert time.monotonic() - started < 0.1  # no send_goal round trip
         inside = base.move(np.array([[1.0, 1.0]]), None, None)
         assert inside.reached, inside.detail
-    finally:
-        base.close()
-        stop_process(process)
     with pytest.raises(ValueError, match="polygon"):
         Nav2BaseConfig(geofence=[[0, 0], [1, 1]])
 
@@ -188,28 +196,19 @@ def test_stop_cancels_the_goal_and_the_move_returns_canceled(nav2):
 
 
 def test_a_move_timeout_cancels_the_goal(router, client):
-    process = start_fake_nav2(router, "--distro", "humble", "--speed-mps", "0.2")
-    base = open_base(client, distro="humble", move_timeout_s=0.5)
-    try:
+    options = ("--distro", "humble", "--speed-mps", "0.2")
+    with base_on_fake_nav2(router, client, options, distro="humble", move_timeout_s=0.5) as base:
         move = base.move(np.array([[5.0, 0.0]]), None, None)
-    finally:
-        base.close()
-        stop_process(process)
     assert not move.reached
     assert "timeout: not there after" in move.detail and "cancel_goal: ERROR_NONE" in move.detail
     assert "Nav2 CANCELED" in move.detail
 
 
 def test_a_server_that_never_answers_times_out_without_hanging(router, client):
-    process = start_fake_nav2(router, "--mute")
-    base = open_base(client, request_timeout_s=0.5)
-    try:
+    with base_on_fake_nav2(router, client, ("--mute",), request_timeout_s=0.5) as base:
         started = time.monotonic()
         move = base.move(np.array([[1.0, 0.0]]), None, None)
         elapsed = time.monotonic() - started
-    finally:
-        base.close()
-        stop_process(process)
     assert not move.reached
     assert "send_goal failed within 0.5 s" in move.detail and "Timeout" in move.detail
     assert "cancel_goal failed" in move.detail
@@ -217,25 +216,15 @@ def test_a_server_that_never_answers_times_out_without_hanging(router, client):
 
 
 def test_replies_that_are_not_cdr_raise_a_clear_error(router, client):
-    process = start_fake_nav2(router, "--garbage")
-    base = open_base(client)
-    try:
-        with pytest.raises(RosMessageError, match="SendGoal_Response: not valid CDR"):
-            base.move(np.array([[1.0, 0.0]]), None, None)
-    finally:
-        base.close()
-        stop_process(process)
+    with base_on_fake_nav2(router, client, ("--garbage",)) as base, \
+            pytest.raises(RosMessageError, match="SendGoal_Response: not valid CDR"):
+        base.move(np.array([[1.0, 0.0]]), None, None)
 
 
 def test_a_client_of_the_wrong_distro_fails_on_the_result(router, client):
-    process = start_fake_nav2(router, "--distro", "jazzy")
-    base = open_base(client, distro="humble")
-    try:
-        with pytest.raises(RosMessageError, match="GetResult_Response.*'humble'"):
-            base.move(np.array([[0.3, 0.0]]), None, None)
-    finally:
-        base.close()
-        stop_process(process)
+    with base_on_fake_nav2(router, client, ("--distro", "jazzy"), distro="humble") as base, \
+            pytest.raises(RosMessageError, match="GetResult_Response.*'humble'"):
+        base.move(np.array([[0.3, 0.0]]), None, None)
 
 
 def test_no_nav2_at_all_is_a_timeout_naming_the_odometry_key(client):
