@@ -1,7 +1,15 @@
 """The recorder service: records its robot's topics and writes the scan's outputs (docs/architecture.md).
 
 Everything published under ``recompose/<robot>/`` for this scan goes into ``recording.mcap``
-(one channel per topic, msgpack payloads, one schema per message type; flushed every second).
+(one channel per topic, msgpack payloads, one schema per message type; flushed every second),
+and beside those raw channels what Foxglove shows of them (services.recorder.foxglove: images,
+clouds, grid, scene, transforms under ``/foxglove/<robot>/``). The file opens with the scan's
+identity as a ``recompose`` metadata record and the deployment config this process read as an
+attachment; on ScanDone it gets a ``recompose.scan_done`` record and the final
+``recomposition.json`` and ``topdown.png`` as attachments. The recorder reads no ground truth:
+it records what is published, and the config as given (file paths in it, e.g. a simulated
+scene's, are names, not contents).
+
 Every Recomposition is kept — in memory and as a line of ``recompositions.jsonl`` — for
 accuracy-versus-views curves. On ScanDone it closes the MCAP and writes ``scene.glb``,
 ``topdown.png`` and, last, ``recomposition.json`` into ``out_dir`` (each atomically: a file that
@@ -11,17 +19,19 @@ this scan already in ``recompositions.jsonl`` and moves the earlier MCAP aside.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import logging
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common import keys
+from common import keys, schema
 from common.atomic import write_atomic
 from common.catalog import Catalog, CatalogNotFound
-from common.codec import MessageError, decode
-from common.config import service_config
+from common.codec import Message, MessageError, decode
+from common.config import DeploymentConfig, service_config, to_dict
 from common.logs import event
 from common.messages import NavGoal, Recomposition, ScanDone, SceneState, ViewDone
 from common.runtime import Service
@@ -31,7 +41,8 @@ from services.recorder.exports import (
     recomposition_from_json,
     scene_glb,
 )
-from services.recorder.recording import McapRecording
+from services.recorder.foxglove import FoxgloveConfig, foxglove_messages
+from services.recorder.recording import SCAN_METADATA, McapRecording
 from services.recorder.topdown import topdown_png
 
 RECORDING = "recording.mcap"
@@ -48,6 +59,20 @@ class RecorderConfig:
     """CAD catalog root for scene.glb's models ("" = the default cache dir; boxes when absent)."""
     flush_period_s: float = 1.0
     """The MCAP is flushed to disk this often, seconds (what a crash can lose)."""
+    foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
+    """The Foxglove channels written beside the raw ones (docs/recordings.md)."""
+
+
+def scan_identity(deployment: DeploymentConfig) -> dict[str, str]:
+    """The ``recompose`` metadata record of a recording: robot, scan, the recompose version, when the
+    recording started (UTC, ISO 8601) and the message schema versions (JSON), all as strings."""
+    try:
+        version = importlib.metadata.version("recompose")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        version = "unknown"
+    return {"robot": deployment.robot, "scan": deployment.scan, "recompose_version": version,
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "message_versions": json.dumps(schema.versions(), sort_keys=True)}
 
 
 def earlier_iterations(path: Path, scan: str) -> list[dict[str, Any]]:
@@ -88,6 +113,9 @@ class RecorderService(Service):
             event(self.log, logging.WARNING, "resuming a scan; earlier recording moved", to=str(aside))
         self.iteration_file = open(self.out / ITERATIONS, "a" if self.iterations else "w")  # noqa: SIM115
         self.recording = McapRecording(self.out / RECORDING)
+        self.recording.add_metadata(SCAN_METADATA, scan_identity(self.deployment))
+        self.recording.add_attachment("deployment.json", "application/json",
+                                      json.dumps(to_dict(self.deployment), indent=1, sort_keys=True).encode())
         self.grid = None
         self.recomposition: Recomposition | None = None
         self.goals: list[NavGoal] = []
@@ -112,11 +140,26 @@ class RecorderService(Service):
         if msg.header.scan != self.scan:
             self.counters["stale"] += 1
             return
-        self.recording.write(key, msg, payload)
+        log_time_ns = self.recording.write(key, msg, payload)
         self.counters["recorded"] += 1
+        self.draw(msg, log_time_ns)
         handler = self.handlers.get(type(msg))
         if handler is not None:
             handler(msg)
+
+    def draw(self, msg: Message, log_time_ns: int) -> None:
+        """Write the Foxglove channels of ``msg`` at the raw message's log time; a message they cannot
+        draw is counted and logged, and the raw recording and the scan outputs go on."""
+        try:
+            drawn = foxglove_messages(self.robot, msg, self.config.foxglove)
+        except ValueError as exc:
+            self.counters["foxglove_rejected"] += 1
+            event(self.log, logging.WARNING, "not drawn for Foxglove", type=type(msg).__name__, error=str(exc))
+            return
+        for topic, message in drawn:
+            self.recording.write_protobuf(topic, message, log_time_ns=log_time_ns,
+                                          publish_time_ns=int(msg.header.stamp * 1e9))
+        self.counters["foxglove"] += len(drawn)
 
     def on_state(self, state: SceneState) -> None:
         self.grid = state.grid
@@ -129,19 +172,30 @@ class RecorderService(Service):
         self.iteration_file.flush()
 
     def on_done(self, done: ScanDone) -> None:
-        """Close the recording and write the scene outputs (recomposition.json last)."""
+        """Close the recording (the outcome as metadata, recomposition.json and topdown.png as
+        attachments) and write the scene outputs (recomposition.json last)."""
         self.finished = True
-        self.recording.close()
-        self.iteration_file.close()
         if self.recomposition is not None:
             recomposition = self.recomposition
         elif self.iterations:
             recomposition = recomposition_from_json(self.iterations[-1])
         else:
             recomposition = Recomposition()
+        try:  # the recording is closed whatever happens, so it keeps its summary
+            topdown = topdown_png(self.grid, recomposition, self.goals, self.views)
+            final = recomposition_file(recomposition)
+            self.recording.add_metadata(f"{SCAN_METADATA}.scan_done", {
+                "iterations": str(done.iterations), "reason": done.reason, "objects": str(len(recomposition.objects)),
+                "raw_messages": str(self.recording.messages),
+                "foxglove_messages": str(self.recording.foxglove_messages)})
+            self.recording.add_attachment("recomposition.json", "application/json", final)
+            self.recording.add_attachment("topdown.png", "image/png", topdown)
+        finally:
+            self.recording.close()
+            self.iteration_file.close()
         write_atomic(self.out / "scene.glb", scene_glb(recomposition, self.catalog))
-        write_atomic(self.out / "topdown.png", topdown_png(self.grid, recomposition, self.goals, self.views))
-        write_atomic(self.out / "recomposition.json", recomposition_file(recomposition))
+        write_atomic(self.out / "topdown.png", topdown)
+        write_atomic(self.out / "recomposition.json", final)
         event(self.log, logging.INFO, "scan outputs written", out=str(self.out), reason=done.reason,
               iterations=done.iterations, objects=len(recomposition.objects), messages=self.recording.messages)
 

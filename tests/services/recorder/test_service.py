@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import trimesh
+from mcap.reader import make_reader
 from planner_rooms import room_grid, room_layout, scene_state
 
 from common import keys
@@ -36,7 +37,7 @@ def _placed(catalog, object_id, x):
                         rotation=yaw_to_quat(0.3), obb=box, score=0.7)
 
 
-def test_recorder_records_and_exports(tiny_catalog, tmp_path):
+def test_recorder_records_and_exports(tiny_catalog, tmp_path, foxglove_channels):
     out = tmp_path / "out"
     deployment = DeploymentConfig(robot="r1", scan="s1", services={
         "recorder": {"out_dir": str(out), "catalog": str(tiny_catalog.root), "flush_period_s": 0.2}})
@@ -87,3 +88,23 @@ def test_recorder_records_and_exports(tiny_catalog, tmp_path):
                       "scan/done": 1}
     frame = next(m for m in messages if m.type_name == "RGBDFrame")
     assert decode(frame.payload, RGBDFrame).depth[0, 0] == 1500
+    channels = foxglove_channels(out / "recording.mcap")
+    assert sorted(topic.removeprefix("/foxglove/r1/") for topic in channels) == [
+        "camera/calibration", "camera/color", "camera/depth", "map/occupancy", "objects/cloud", "recomposition",
+        "tf", "views"]
+    assert [e.id for e in channels["/foxglove/r1/recomposition"][-1].entities] == ["layout", "object/1", "object/2"]
+    assert [e.id for u in channels["/foxglove/r1/views"] for e in u.entities] == ["goal/0", "view/0", "goal/1",
+                                                                                  "view/1"]
+    assert np.frombuffer(channels["/foxglove/r1/camera/depth"][0].data, "<u2")[0] == 1500
+    with open(out / "recording.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: a for a in reader.iter_attachments()}
+    identity = metadata["recompose"]
+    assert (identity["robot"], identity["scan"]) == ("r1", "s1")
+    assert json.loads(identity["message_versions"])["RGBDFrame"] == RGBDFrame.VERSION
+    assert metadata["recompose.scan_done"] == {"iterations": "2", "reason": "no frontier left", "objects": "2",
+                                               "raw_messages": "9", "foxglove_messages": "12"}
+    assert json.loads(attachments["deployment.json"].data)["services"]["recorder"]["flush_period_s"] == 0.2
+    assert attachments["recomposition.json"].data == (out / "recomposition.json").read_bytes()
+    assert attachments["topdown.png"].data == (out / "topdown.png").read_bytes()
