@@ -22,6 +22,7 @@ from services.app.cli import (
     operator,
     prepare,
     recordings,
+    replay,
     scene,
     score,
     segmentation,
@@ -47,11 +48,12 @@ certs.register(app)
 segmentation.register(app)
 recordings.register(app)
 operator.register(app)
+replay.register(app)
 
 COMMAND_EXTRAS: dict[str, str] = {"demo": "all", "eval": "all", "bench": "all", "train": "train",
                                   "dataset": "sim", "scene": "sim", "catalog": "mesh", "prepare": "sim",
                                   "score": "sim", "segmentation": "workstation",
-                                  "scan-file": "all", "sim": "all"}
+                                  "scan-file": "all", "sim": "all", "replay": "workstation"}
 """The extra each command (or command group) needs; ``run`` checks its service's, ``router`` none."""
 
 
