@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from common.messages import Layout
 from services.fusion.association import (
     AssociationConfig,
     Footprint,
@@ -48,7 +49,7 @@ from services.fusion.association import (
     distribution_agreement,
 )
 from services.fusion.intake import Detection
-from services.fusion.object_cloud import connected_components, statistical_inliers
+from services.fusion.object_cloud import connected_components, off_structure, statistical_inliers
 from services.fusion.voxels import (
     column_bounds,
     contains_sorted,
@@ -71,7 +72,11 @@ class ObjectConfig:
     voxel_growth: float = 1.25
     """Factor by which an over-full object's voxel grows."""
     min_detection_points: int = 30
-    """Detections with fewer back-projected points are ignored."""
+    """Detections with fewer back-projected points (after the structure bands) are ignored."""
+    floor_margin_m: float = 0.03
+    """Points of a detection or cloud this close above the floor are the floor a mask bled onto, m."""
+    wall_margin_m: float = 0.05
+    """Points this close to a wall's plane (either side) are the wall a mask bled onto, metres."""
     outlier_neighbours: int = 8
     """k of the statistical outlier removal."""
     outlier_std_ratio: float = 2.0
@@ -192,9 +197,13 @@ class ObjectTracker:
 
     # ------------------------------------------------------------ per frame
 
-    def integrate(self, detections: list[Detection]) -> dict[int, int]:
-        """Associate and fuse one frame's detections; returns frame label -> object id."""
+    def integrate(self, detections: list[Detection], structure: Layout | None = None) -> dict[int, int]:
+        """Associate and fuse one frame's detections, less their points on ``structure`` (the floor
+        and walls known so far); returns frame label -> object id."""
         config = self.config
+        if structure is not None:
+            detections = [dataclasses.replace(d, points=d.points[self._off_structure(d.points, structure)])
+                          for d in detections]
         usable = [d for d in detections if len(d.points) >= config.min_detection_points]
         footprints = [Footprint.of_points(d.points, config.association.voxel_m) for d in usable]
         tracked = list(self.objects.values())
@@ -273,9 +282,16 @@ class ObjectTracker:
 
     # ------------------------------------------------------------ per view
 
-    def finalize_view(self) -> None:
-        """Clean changed clouds, split and merge objects, drop debris, update versions."""
+    def _off_structure(self, points: np.ndarray, structure: Layout) -> np.ndarray:
+        return off_structure(points, structure.floor_z, structure.walls, self.config.floor_margin_m,
+                             self.config.wall_margin_m)
+
+    def finalize_view(self, structure: Layout | None = None) -> None:
+        """Clean changed clouds (``structure``'s floor and walls out, outliers out), split and merge
+        objects, drop debris, update versions."""
         for obj in [o for o in self.objects.values() if o.dirty]:
+            if structure is not None:
+                self._keep(obj, self._off_structure(obj.points, structure))
             self._keep(obj, statistical_inliers(obj.points, self.config.outlier_neighbours,
                                                 self.config.outlier_std_ratio, self.config.outlier_min_distance_m))
             self._split(obj)

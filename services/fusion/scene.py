@@ -99,7 +99,7 @@ class SceneFusion:
         self.occupancy.check_cover(*self.occupancy.required_box(observation))
         self.localiser.commit(frame, registration)
         intake = time.perf_counter()
-        labels_to_ids = self.tracker.integrate(observation.detections)
+        labels_to_ids = self.tracker.integrate(observation.detections, self.structure())
         objects = time.perf_counter()
         self.occupancy.integrate(observation)
         grid = time.perf_counter()
@@ -116,16 +116,22 @@ class SceneFusion:
         The robot's pose in the state is its odometry pose under the current correction (capture's
         map estimate came before this view's frames were registered)."""
         started = time.perf_counter()
-        self.tracker.finalize_view()
         pose = view.pose if view.odom_pose is None else MapFrame(self.localiser.T_map_odom).pose_to_map(view.odom_pose)
         self.occupancy.mark_robot(np.array([pose.x, pose.y]))
-        cleaned = time.perf_counter()
         layout = estimate_layout(self.grid_layers(), self.config.layout)
         laid_out = time.perf_counter()
+        self.tracker.finalize_view(layout)
+        cleaned = time.perf_counter()
         self.latest = self.scene_state(view.iteration, layout, pose)
-        self.stage_seconds.update(clean=cleaned - started, layout=laid_out - cleaned,
-                                  state=time.perf_counter() - laid_out)
+        self.stage_seconds.update(layout=laid_out - started, clean=cleaned - laid_out,
+                                  state=time.perf_counter() - cleaned)
         return self.latest
+
+    def structure(self) -> Layout:
+        """The floor and walls that detections' points are checked against: the floor height as
+        estimated now, the walls of the last view's layout (none before it)."""
+        walls = [] if self.latest is None else self.latest.layout.walls
+        return Layout(floor_z=self.occupancy.floor_z, walls=walls)
 
     def grid_layers(self) -> GridLayers:
         """What the layout reads of the occupancy grid."""

@@ -12,6 +12,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from common.messages import Layout, Wall
 from services.fusion.intake import Detection
 from services.fusion.localisation import LocalisationConfig
 from services.fusion.objects import ObjectConfig, ObjectTracker
@@ -50,6 +51,27 @@ def test_views_of_one_box_sharing_a_face_are_one_object():
     assert obj.category == "cabinet"
     np.testing.assert_allclose(obj.lower, BOX[0], atol=1e-6)
     np.testing.assert_allclose(obj.upper, BOX[1], atol=ObjectConfig().voxel_m)  # one point per voxel
+
+
+def test_a_mask_that_bled_onto_floor_and_wall_leaves_the_box_its_own_size():
+    """The box stands on the floor (z = 0) against a wall along y = 0.45; its mask also took a
+    10 cm ring of floor round its foot and the wall above it."""
+    front = face(*BOX, 1, "low")
+    floor = face([-0.1, -0.1, 0.0], [0.7, 0.0, 0.0], 2, "low")
+    wall = face([0.0, 0.45, 0.8], [0.6, 0.45, 1.0], 1, "low")
+    structure = Layout(floor_z=0.0, walls=[Wall(p0=np.array([2.0, 0.45]), p1=np.array([-2.0, 0.45]))])
+    bled = detection(np.vstack([front, floor, wall]))
+    tracker = ObjectTracker()
+    tracker.integrate([bled], structure)
+    tracker.finalize_view(structure)
+    [obj] = tracker.objects.values()
+    np.testing.assert_allclose(obj.lower, [0.0, 0.0, ObjectConfig().floor_margin_m], atol=0.011)
+    np.testing.assert_allclose(obj.upper, [0.6, 0.0, 0.8], atol=0.011)
+    blind = ObjectTracker()  # no structure known: the box takes the bleed
+    blind.integrate([bled])
+    [bloated] = blind.objects.values()
+    np.testing.assert_allclose(bloated.lower, [-0.1, -0.1, 0.0], atol=1e-6)
+    np.testing.assert_allclose(bloated.upper, [0.7, 0.45, 1.0], atol=0.011)
 
 
 def test_a_face_seen_alone_that_only_shares_an_edge_is_merged_at_the_view():
