@@ -28,6 +28,7 @@ from services.app.cli import (
     segmentation,
     stack,
     train,
+    view,
 )
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_show_locals=False,
@@ -48,6 +49,7 @@ certs.register(app)
 segmentation.register(app)
 recordings.register(app)
 operator.register(app)
+view.register(app)
 replay.register(app)
 
 COMMAND_EXTRAS: dict[str, str] = {"demo": "all", "eval": "all", "bench": "all", "train": "train",

@@ -8,6 +8,35 @@ from typing import Annotated
 
 import typer
 
+VIEWER_SHOWS = ("web", "spawn", "file")
+"""What ``--viewer-show`` may be: rerun's web viewer, the native viewer, or only ``scan.rrd``."""
+SCAN_RRD = "scan.rrd"
+"""The viewer's recording beside the demo's outputs (with ``--viewer``)."""
+
+
+def show_scan(out: Path, listen: str, show: str, catalog: Path | None, connect_timeout_s: float):
+    """A viewer of the demo's scan (services.app.viewer.live.BackgroundViewer) that connects to
+    the router listening on ``listen`` once it is up, recording to ``out/scan.rrd`` and showing it
+    as ``show`` says (VIEWER_SHOWS); where to look is printed on stderr."""
+    from common.config import DeploymentConfig, TransportConfig
+    from services.app.viewer.entities import LogConfig
+    from services.app.viewer.live import BackgroundViewer, ViewerConfig
+    from services.app.viewer.sinks import Outputs, open_recording
+
+    if show not in VIEWER_SHOWS:
+        raise typer.BadParameter(f"expected one of {', '.join(VIEWER_SHOWS)}, got {show!r}", param_hint="--viewer-show")
+    try:
+        recording, where = open_recording(Outputs(save=out / SCAN_RRD, web=show == "web", spawn=show == "spawn"),
+                                          "demo")
+    except ValueError as exc:
+        raise typer.BadParameter(f"{exc} (--viewer-show web or file)", param_hint="--viewer-show") from None
+    for line in where:
+        typer.echo(line, err=True)
+    robot = DeploymentConfig().robot  # the demo's deployment keeps the default robot id
+    return BackgroundViewer(TransportConfig(connect=[listen.replace("0.0.0.0", "127.0.0.1")]), robot, recording,
+                            ViewerConfig(log=LogConfig(catalog=str(catalog) if catalog else None)),
+                            connect_timeout_s=connect_timeout_s)
+
 
 def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-split room).")] = 0,
          scene: Annotated[Path | None, typer.Option(help="Scan this SceneSpec instead.", exists=True,
@@ -29,22 +58,37 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
          robot_bridge: Annotated[str, typer.Option(
              help="none: capture runs the simulator; ros2: the simulator runs as a ROS 2 robot (recompose sim "
              "ros2) and capture talks only ROS 2 messages with it.")] = "none",
-         timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
+         timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0,
+         viewer: Annotated[bool, typer.Option(help="Show the scan live in rerun and write DIR/scan.rrd "
+                                                   "(docs/viewer.md).")] = False,
+         viewer_show: Annotated[str, typer.Option(help="With --viewer: web (serve rerun's web viewer, print its URL), "
+                                                        "spawn (the native viewer) or file (scan.rrd only).")] = "web") -> None:
     """Scan a room with every service as its own process; write the recomposition and report.json."""
     from rich.console import Console
 
     from services.app.cli.live_scan import run_live
+    from services.app.launcher import free_port
     from services.app.scan import DemoConfig, run_demo
 
     console = Console(stderr=True)
+    if viewer:
+        listen = listen or f"tcp/127.0.0.1:{free_port()}"
+        out.mkdir(parents=True, exist_ok=True)
+    shown = show_scan(out, listen, viewer_show, catalog, timeout_s) if viewer else None
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
                         renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation,
                         odometry_model=odometry_model, localisation=localisation, robot_bridge=robot_bridge)
-    report = run_live("demo", lambda on_progress: run_demo(config, on_progress=on_progress))
+    try:
+        report = run_live("demo", lambda on_progress: run_demo(config, on_progress=on_progress))
+    finally:
+        stats = shown.close() if shown is not None else None
+    if stats is not None:
+        console.print(f"viewer: {stats.line()}")
     keys = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "n_gt", "n_pred", "wall_s")
     console.print("  ".join(f"{k} {report[k]:.3g}" if isinstance(report[k], float) else f"{k} {report[k]}"
                             for k in keys if report.get(k) is not None))
-    console.print(f"outputs in {out}/: recomposition.json scene.glb topdown.png recording.mcap report.json")
+    console.print(f"outputs in {out}/: recomposition.json scene.glb topdown.png recording.mcap report.json"
+                  + (f" {SCAN_RRD}" if viewer else ""))
     typer.echo(json.dumps({k: report[k] for k in keys if k in report}))
 
 

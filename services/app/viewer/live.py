@@ -183,10 +183,18 @@ class BackgroundViewer:
         self._thread.start()
 
     def _run(self, transport: TransportConfig, robot: str, config: ViewerConfig | None, timeout_s: float) -> None:
-        try:
-            session = open_session(transport, retry_s=timeout_s)
-        except ConnectionError as error:
-            log.error("viewer: %s; the scan is not shown", error)
+        """Connect (trying again every half second until ``timeout_s``, or until closed), then view."""
+        deadline = time.monotonic() + timeout_s
+        while not self._stop.is_set():
+            try:
+                session = open_session(transport, retry_s=0.0)
+                break
+            except ConnectionError as error:
+                if time.monotonic() > deadline:
+                    log.error("viewer: %s; the scan is not shown", error)
+                    return
+                self._stop.wait(0.5)
+        else:
             return
         self.viewer = ScanViewer(session, robot, self.recording, config)
         self.viewer.run(self._stop)

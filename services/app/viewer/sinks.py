@@ -9,6 +9,10 @@ starts with the same layout: the 3D scene, the camera's colour and depth, and th
 
 from __future__ import annotations
 
+import logging
+import os
+import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
@@ -18,6 +22,8 @@ import rerun.blueprint as rrb
 
 from services.app.launcher import free_port
 from services.app.viewer.entities import CAMERA, COLOUR, DEPTH, EVENTS, WORLD
+
+log = logging.getLogger(__name__)
 
 APPLICATION = "recompose"
 """The rerun application id of every scan's recording."""
@@ -33,6 +39,12 @@ class Outputs:
     """Spawn the native rerun viewer (needs a display) and stream to it."""
     web: bool = False
     """Serve rerun's web viewer on loopback and stream to it."""
+
+
+def viewer_executable() -> str:
+    """The native viewer's program: ``rerun`` on PATH, else the one installed beside this Python
+    (a virtual environment's ``bin``, which is not on PATH unless it is activated)."""
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
 
 def layout() -> rrb.Blueprint:
@@ -51,10 +63,15 @@ def open_recording(outputs: Outputs, name: str) -> tuple[rr.RecordingStream, lis
     """A recording named ``name`` streaming to every output of ``outputs``, and one line per
     output saying where to look (the web viewer's URL among them).
 
-    Raises ValueError when ``outputs`` names none.
+    Raises ValueError when ``outputs`` names none, or the native viewer on a Linux machine without
+    a display (it would fail to open its window, after the scan has begun).
     """
     if outputs.save is None and not outputs.spawn and not outputs.web:
         raise ValueError("the viewer needs an output: a file to save to, the native viewer or the web viewer")
+    if outputs.spawn and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                                   or os.environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset): "
+                         "serve the web viewer or save to a file instead")
     recording = rr.RecordingStream(APPLICATION)
     sinks: list = []
     where: list[str] = []
@@ -64,7 +81,8 @@ def open_recording(outputs: Outputs, name: str) -> tuple[rr.RecordingStream, lis
         where.append(f"recording to {outputs.save} (open it with: rerun {outputs.save})")
     if outputs.spawn:
         port = free_port()
-        rr.spawn(port=port, connect=False, hide_welcome_screen=True)
+        rr.spawn(port=port, connect=False, hide_welcome_screen=True, recording=recording,
+                 executable_path=viewer_executable())
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
         where.append(f"native viewer spawned (port {port})")
     if outputs.web:
@@ -78,7 +96,12 @@ def open_recording(outputs: Outputs, name: str) -> tuple[rr.RecordingStream, lis
     return recording, where
 
 
-def close_recording(recording: rr.RecordingStream) -> None:
-    """Flush everything logged to the outputs and end them (a file gets its footer)."""
-    recording.flush()
+def close_recording(recording: rr.RecordingStream, flush_timeout_s: float = 10.0) -> None:
+    """Flush everything logged to the outputs and end them (a file gets its footer). A live
+    viewer that cannot be reached (closed, or a spawned one that found no display) is logged, not
+    raised: what went to the other outputs is kept."""
+    try:
+        recording.flush(timeout_sec=flush_timeout_s)
+    except RuntimeError as error:
+        log.warning("viewer: not every output took the whole recording: %s", error)
     recording.disconnect()

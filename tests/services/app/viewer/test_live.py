@@ -11,6 +11,7 @@ from rrd_rows import latest, rrd_rows
 
 from common import keys
 from common.codec import encode
+from common.config import TransportConfig
 from common.geometry import camera_pose, yaw_to_quat
 from common.messages import (
     Interest,
@@ -24,9 +25,10 @@ from common.messages import (
     ViewDone,
 )
 from common.obb import OBB
-from common.transport import Delivery, Publisher
+from common.transport import Delivery, Publisher, open_session
+from services.app.launcher import EmbeddedRouter, free_port
 from services.app.viewer.entities import LogConfig
-from services.app.viewer.live import ScanViewer, ViewerConfig
+from services.app.viewer.live import BackgroundViewer, ScanViewer, ViewerConfig
 from services.app.viewer.sinks import Outputs, close_recording, open_recording
 
 ROBOT = "r1"
@@ -71,9 +73,6 @@ def test_frames_are_rate_limited_and_bad_or_foreign_messages_skipped(client, tmp
 
 
 def test_a_scan_over_zenoh_is_logged(router, client, tiny_catalog, tmp_path):
-    from common.config import TransportConfig
-    from common.transport import open_session
-
     path = tmp_path / "scan.rrd"
     viewer = _viewer(open_session(TransportConfig(connect=[router.endpoint])), path, max_frame_hz=100.0,
                      log=LogConfig(catalog=str(tiny_catalog.root), max_cloud_points=500))
@@ -125,3 +124,31 @@ def test_a_scan_over_zenoh_is_logged(router, client, tiny_catalog, tmp_path):
     assert len(latest(rows, "/world/planner/heat", "Points3D:positions")) == 3
     np.testing.assert_allclose(latest(rows, "/world/goal", "Transform3D:translation"), [[2.0, 1.5, 1.25]], atol=1e-6)
     assert latest(rows, "/world/robot/views", "Points3D:labels") == ["view 0"]
+
+
+def test_the_background_viewer_waits_for_its_router_and_closes_promptly_without_one(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    recording, _ = open_recording(Outputs(save=tmp_path / "none.rrd"), "test")
+    nobody = BackgroundViewer(TransportConfig(connect=[endpoint]), ROBOT, recording, connect_timeout_s=600)
+    time.sleep(1.0)
+    closing = time.monotonic()
+    assert nobody.close() is None and time.monotonic() - closing < 5
+
+    recording, _ = open_recording(Outputs(save=tmp_path / "scan.rrd"), "test")
+    waiting = BackgroundViewer(TransportConfig(connect=[endpoint]), ROBOT, recording, connect_timeout_s=600,
+                               config=ViewerConfig(log=LogConfig(catalog=str(tmp_path))))
+    time.sleep(1.0)  # the viewer is trying to connect before the router is up, as in the demo
+    router = EmbeddedRouter(listen=[endpoint])
+    try:
+        deadline = time.monotonic() + 20
+        while waiting.viewer is None:
+            assert time.monotonic() < deadline, "the viewer never connected"
+            time.sleep(0.1)
+        session = open_session(TransportConfig(connect=[router.endpoint]))
+        time.sleep(1.0)
+        Publisher(session, keys.topic(ROBOT, keys.SCAN_DONE), ROBOT, "s1", large=True).put(ScanDone(iterations=3))
+        stats = waiting.close(quiet_s=1.0)
+        session.close()
+    finally:
+        router.close()
+    assert stats is not None and stats.logged == {keys.SCAN_DONE: 1}
