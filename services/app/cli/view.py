@@ -46,13 +46,18 @@ def view(config: Annotated[Path | None, typer.Option("--config", "-c", help="Dep
         raise typer.BadParameter(str(exc)) from exc
     transport = replace(deployment.transport, mode="client", listen=[], **({"connect": connect} if connect else {}))
     robot = robot or deployment.robot
+    outputs = Outputs(save=save, web=web, spawn=spawn or (save is None and not web))
+    try:
+        recording, where = open_recording(outputs, f"{robot} {scan or 'live'}")
+    except ValueError as exc:
+        typer.echo(f"error: {exc} (--web, --save PATH)", err=True)
+        raise typer.Exit(1) from None
     try:
         session = open_session(transport, retry_s=timeout)
     except ConnectionError as exc:
+        close_recording(recording)
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
-    outputs = Outputs(save=save, web=web, spawn=spawn or (save is None and not web))
-    recording, where = open_recording(outputs, f"{robot} {scan or 'live'}")
     viewer = ScanViewer(session, robot, recording, ViewerConfig(
         max_frame_hz=max_frame_hz, scan=scan, log=LogConfig(catalog=str(catalog) if catalog else None)))
     for line in where:
