@@ -1,14 +1,16 @@
 """Read-only access to the procedural CAD catalog (paper §6.1; docs/architecture.md).
 
 The paper retrieves ShapeNet models aligned by Scan2CAD; we retrieve from a procedural catalog
-that ``sim.catalog`` builds once into a cache directory (``recompose catalog build``). This module
+that ``sim.catalog`` builds once into a cache directory (``recompose catalog build``), or from one
+imported from a user's meshes (``recompose catalog import``, docs/scan2cad.md). This module
 is how everything else reads it: the simulator (meshes), retrieval (category lists, surface
 samples), metrics (symmetries, surface samples) and the segmentation error model (confusable
 categories). It imports neither ``sim`` nor torch nor open3d, so services stay lean.
 
-On disk: ``<root>/index.json`` holds the catalog hash, the build key, the build parameters and
-one entry per model; ``<root>/meshes/<id>.ply`` holds each model as one watertight mesh in the
-canonical frame (centred at its bounding-box centre, +z up, front toward -y, metres).
+On disk: ``<root>/index.json`` holds the catalog hash, the build key, the build parameters, the
+origin ("procedural" or "imported") and one entry per model; ``<root>/meshes/<id>.ply`` holds each
+model as one mesh (watertight when procedural) in the canonical frame (centred at its bounding-box
+centre, +z up, front toward -y, metres).
 
 The catalog hash is the catalog's identity: a hash of the build parameters and, per model in
 catalog order, its id, split, symmetry and mesh digest (:func:`mesh_digest`: vertices rounded to
@@ -38,7 +40,10 @@ CATEGORIES: tuple[str, ...] = (
     "chair", "table", "desk", "sofa", "bed", "cabinet", "bookshelf", "nightstand", "display", "lamp",
     "trash_bin", "toilet", "bathtub", "plant",
 )
-"""Every category the catalog can hold, in a fixed order."""
+"""The procedural catalog's categories, in a fixed order, and the only ones the shipped networks were
+trained on: the segmenter's classes (services/segmentation/net.py), the RGCN's category one-hot
+(services/perception/rgcn/scene_graph.py) and the shapes the retrieval networks learned. An imported
+catalog (``recompose catalog import``) may hold others: :func:`untrained_categories`."""
 
 SYMMETRIES: tuple[str, ...] = ("none", "c2", "c4", "inf")
 """Rotational symmetries about z: none, 2-fold, 4-fold, continuous."""
@@ -119,6 +124,29 @@ def symmetry_yaws(symmetry: str, n_continuous: int = 36) -> np.ndarray:
     return np.arange(order) * (2 * np.pi / order)
 
 
+def untrained_categories(categories: Sequence[str]) -> list[str]:
+    """The ``categories`` outside CATEGORIES, in their order: names the shipped networks never saw."""
+    return [category for category in categories if category not in CATEGORIES]
+
+
+def untrained_category_warning(categories: Sequence[str]) -> str:
+    """What a catalog holding ``categories`` can expect of the shipped networks, or "" when they
+    know every one (docs/scan2cad.md, "Categories the networks know").
+
+    The segmenter votes only for CATEGORIES and the RGCN sees any other category as unknown, so the
+    category prior cannot score the others: retrieval still finds their models by shape, by shape
+    alone when the votes name no category the catalog holds, but ranks them down (classical: does
+    not search them) when the votes name one it does.
+    """
+    unknown = untrained_categories(categories)
+    if not unknown:
+        return ""
+    return (f"catalog categories {', '.join(unknown)} are not among the {len(CATEGORIES)} the shipped networks were "
+            f"trained on ({', '.join(CATEGORIES)}): the segmenter never votes for them, so the category prior cannot "
+            "score them; retrieval finds their models by shape alone when the votes name no category of this "
+            "catalog, and ranks them below the voted categories' models otherwise")
+
+
 def default_catalog_dir() -> Path:
     """``$RECOMPOSE_CATALOG`` if set, else ``$RECOMPOSE_CACHE/catalog``, else ``~/.cache/recompose/catalog``."""
     return catalog_dir()
@@ -174,7 +202,7 @@ class Catalog:
     """The models of a built catalog, with cached meshes and surface samples."""
 
     def __init__(self, root: Path, hash: str, models: list[ModelInfo], categories: list[str], build_key: str = "",
-                 mesh_libraries: dict[str, str] | None = None):
+                 mesh_libraries: dict[str, str] | None = None, origin: str = "procedural"):
         self.root = root
         self.hash = hash
         """The catalog hash (module docstring): what weights and requests name."""
@@ -184,6 +212,8 @@ class Catalog:
         """What the cache compares to decide a rebuild ("" in a hand-written index)."""
         self.mesh_libraries = mesh_libraries or {}
         """Versions of the mesh libraries that built it (empty in a hand-written index)."""
+        self.origin = origin
+        """"procedural" (``recompose catalog build``) or "imported" (``recompose catalog import``)."""
         self._by_id = {model.id: model for model in models}
         if len(self._by_id) != len(models):
             raise ValueError("catalog: duplicate model ids")
@@ -206,7 +236,7 @@ class Catalog:
                                   "rebuild it with `recompose catalog build`")
         models = [_model_from_entry(root, entry) for entry in index["models"]]
         return cls(root, str(index["hash"]), models, list(index["categories"]), str(index.get("build_key", "")),
-                   dict(index.get("mesh_libraries", {})))
+                   dict(index.get("mesh_libraries", {})), str(index.get("origin", "procedural")))
 
     def get(self, model_id: str) -> ModelInfo:
         """The model with id ``model_id`` (KeyError if unknown)."""

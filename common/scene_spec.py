@@ -107,6 +107,8 @@ class SceneSpec:
             cad_id, mesh = raw.get("cad_id"), raw.get("mesh")
             if (cad_id is None) == (mesh is None):
                 raise ValueError(f"{where}: give exactly one of cad_id and mesh")
+            if not isinstance(cad_id if mesh is None else mesh, str):
+                raise ValueError(f"{where}: cad_id or mesh must be a string, got {cad_id if mesh is None else mesh!r}")
             if mesh is not None and base_dir is not None and not Path(mesh).is_absolute():
                 mesh = str((base_dir / mesh).resolve())
             rotation = _vector(raw.get("rotation", [1, 0, 0, 0]), 4, f"{where}.rotation")
@@ -124,6 +126,8 @@ class SceneSpec:
             if obj.parent != "floor" and obj.parent not in seen:
                 raise ValueError(f"SceneSpec: {obj.id} stands on unknown parent {obj.parent!r}")
         start = data.get("robot_start", {})
+        if not isinstance(start, dict):
+            raise ValueError(f"SceneSpec.robot_start: expected {{x, y, yaw}}, got {start!r}")
         robot = RobotStart(*(_number(start.get(k, 0.0), f"robot_start.{k}") for k in ("x", "y", "yaw")))
         height = _number(data.get("wall_height", 2.6), "wall_height")
         if height <= 0:

@@ -160,12 +160,16 @@ def chamfer_distance(points_a: np.ndarray, points_b: np.ndarray, tree_a: cKDTree
 class RecompositionScorer:
     """Scores recompositions of one GT scene; the GT side (samples, trees) is prepared once."""
 
-    def __init__(self, spec: SceneSpec, geometry: ModelGeometry, config: MetricsConfig | None = None):
+    def __init__(self, spec: SceneSpec | list[PlacedModel], geometry: ModelGeometry,
+                 config: MetricsConfig | None = None):
+        """``spec`` is the room's SceneSpec, or its objects already placed (ground truth read from
+        another format, such as a Scan2CAD annotation)."""
         self.config = config or MetricsConfig()
         self.geometry = geometry
-        self.gt = [PlacedModel(id=o.id, category=o.category, translation=np.asarray(o.translation, dtype=np.float64),
-                               rotation=quat_to_matrix(o.rotation), scale=np.asarray(o.scale, dtype=np.float64),
-                               cad_id=o.cad_id, mesh=o.mesh) for o in spec.objects]
+        self.gt = list(spec) if isinstance(spec, list) else [
+            PlacedModel(id=o.id, category=o.category, translation=np.asarray(o.translation, dtype=np.float64),
+                        rotation=quat_to_matrix(o.rotation), scale=np.asarray(o.scale, dtype=np.float64),
+                        cad_id=o.cad_id, mesh=o.mesh) for o in spec.objects]
         self._gt_trees: dict[str, cKDTree] = {}
         self._chamfers: dict[tuple, float] = {}
 
@@ -233,9 +237,10 @@ class RecompositionScorer:
                 "n_gt": n_gt, "n_pred": n_pred}
 
 
-def recomposition_metrics(spec: SceneSpec, recomposition: dict[str, Any], geometry: ModelGeometry,
+def recomposition_metrics(spec: SceneSpec | list[PlacedModel], recomposition: dict[str, Any], geometry: ModelGeometry,
                           config: MetricsConfig | None = None) -> SceneMetrics:
-    """CA, PA, PE, TE, RE, SE, GE, n_gt, n_pred and the matches of one recomposition (docs/metrics.md)."""
+    """CA, PA, PE, TE, RE, SE, GE, n_gt, n_pred and the matches of one recomposition (docs/metrics.md)
+    against a SceneSpec or placed ground-truth models (:class:`RecompositionScorer`)."""
     return RecompositionScorer(spec, geometry, config).score(recomposition)
 
 

@@ -6,7 +6,8 @@ weights are there (the shipped ones unless configured; ``weights: none`` for cla
 the networks and the catalog's embedding index (cached per catalog and weights hash). Weights
 trained on another catalog (the hash they record is not the loaded catalog's, which covers its
 meshes) are used with a warning naming both hashes, or refused when ``strict_catalog``
-(:func:`common.weights_file.check_catalog`). It
+(:func:`common.weights_file.check_catalog`); a catalog holding categories the shipped networks were
+not trained on (an imported one) is searched by shape for them, with a warning. It
 answers retrieve requests with the preset registry's implementations (:mod:`.presets`), each
 built on first use. Requests are checked before any work: a catalog hash other than the one
 loaded, an unknown or unavailable preset, too many objects, duplicate ids, or an object whose
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.catalog import Catalog
+from common.catalog import Catalog, untrained_category_warning
 from common.geometry import matrix_to_quat
 from common.logs import event
 from common.messages import Candidate, PlacedObject
@@ -112,8 +113,13 @@ def prepare_catalog(catalog: Catalog, config: RetrievalConfig | None = None) -> 
 
 
 def load_resources(config: RetrievalConfig) -> tuple[Catalog, RetrievalResources]:
-    """The catalog and everything the presets are built from."""
+    """The catalog and everything the presets are built from; a catalog with categories the shipped
+    networks were not trained on is used with a warning saying what that costs
+    (:func:`common.catalog.untrained_category_warning`)."""
     catalog = Catalog.load(Path(config.catalog_dir).expanduser() if config.catalog_dir else None)
+    warning = untrained_category_warning(catalog.categories)
+    if warning:
+        event(log, logging.WARNING, warning, catalog=catalog.hash)
     cache_dir = cache_dir_of(config, catalog)
     bank = ModelBank.load_or_compute(catalog, cache_dir, config.bank)
     resources = RetrievalResources(bank=bank, classical=config.classical, learned=config.learned)

@@ -104,18 +104,31 @@ def held_out_variants(seed: int, category: str, count: int) -> set[int]:
     return {int(v) for v in order[:n_test]}
 
 
-def canonical_mesh(solid: m3d.Manifold) -> trimesh.Trimesh:
-    """A manifold3d solid as a trimesh whose bounding-box centre is the origin; checks it is closed.
+def centred_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
+    """The mesh of ``vertices`` (V, 3), metres, and ``faces`` (F, 3) moved so its bounding-box centre
+    is the origin (the canonical frame's origin), every extent checked positive.
 
     Vertices are rounded to float32, the precision the PLY file keeps, so the extents recorded
     in the index are exactly those of the stored mesh.
     """
-    mesh = solid.to_mesh64()
-    vertices = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
-    faces = np.asarray(mesh.tri_verts, dtype=np.int64)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError(f"expected vertices (V, 3) and faces (F >= 1, 3), got {vertices.shape} and {faces.shape}")
+    if not np.isfinite(vertices).all():
+        raise ValueError("mesh has non-finite vertex coordinates")
     vertices = vertices - (vertices.min(axis=0) + vertices.max(axis=0)) / 2
     vertices = vertices.astype(np.float32).astype(np.float64)
     result = trimesh.Trimesh(vertices, faces, process=False)
+    if np.any(result.extents <= 0):
+        raise ValueError(f"mesh is flat: extents {result.extents.tolist()}")
+    return result
+
+
+def canonical_mesh(solid: m3d.Manifold) -> trimesh.Trimesh:
+    """A manifold3d solid as a :func:`centred_mesh`; checks it is closed."""
+    mesh = solid.to_mesh64()
+    result = centred_mesh(np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3], mesh.tri_verts)
     if not (result.is_watertight and result.is_winding_consistent and result.volume > 0):
         raise ValueError("mesh is not a closed, consistently wound solid")
     return result
@@ -134,7 +147,7 @@ def build_model(category: str, variant: int, seed: int) -> tuple[trimesh.Trimesh
 
 
 @contextmanager
-def _locked(root: Path) -> Iterator[None]:
+def catalog_lock(root: Path) -> Iterator[None]:
     """Hold an exclusive lock on the catalog root, so concurrent builders take turns."""
     root.mkdir(parents=True, exist_ok=True)
     with open(root / ".lock", "w") as lock:
@@ -145,37 +158,54 @@ def _locked(root: Path) -> Iterator[None]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def catalog_progress(progress: bool) -> Progress:
+    """The progress bar of writing a catalog, on stderr (``progress`` False: silent)."""
+    columns = (TextColumn("catalog {task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    return Progress(*columns, console=Console(stderr=True), disable=not progress, transient=True)
+
+
+def write_model(root: Path, model_id: str, category: str, family: str, symmetry: str, split: str,
+                mesh: trimesh.Trimesh, params: dict[str, Any]) -> dict[str, Any]:
+    """Write a canonical ``mesh`` as ``root/meshes/<model_id>.ply`` (binary) and return its index entry."""
+    relative = f"{MESH_DIR}/{model_id}.ply"
+    (root / relative).write_bytes(mesh.export(file_type="ply", encoding="binary"))
+    return {"id": model_id, "category": category, "family": family, "extents": [float(v) for v in mesh.extents],
+            "symmetry": symmetry, "split": split, "mesh": relative, "faces": len(mesh.faces),
+            "digest": mesh_digest(mesh.vertices, mesh.faces), "params": params}
+
+
+def write_index(root: Path, parameters: dict[str, Any], categories: list[str], entries: list[dict[str, Any]],
+                origin: str = "procedural") -> None:
+    """Remove the mesh files no entry names, then write ``index.json`` atomically: the catalog hash,
+    the build key of ``parameters``, the mesh libraries, ``origin`` ("procedural", or "imported"
+    for ``recompose catalog import``, which :func:`ensure_catalog` never rebuilds) and the entries."""
+    kept = {Path(entry["mesh"]).name for entry in entries}
+    for stale in (root / MESH_DIR).glob("*.ply"):
+        if stale.name not in kept:
+            stale.unlink()
+    index = {"version": INDEX_VERSION, "generator_version": GENERATOR_VERSION, "hash": content_hash(parameters, entries),
+             "build_key": build_key(parameters), "mesh_libraries": mesh_library_versions(), "origin": origin,
+             "parameters": parameters, "categories": categories, "models": entries}
+    partial = root / f"{INDEX_FILE}.partial"
+    partial.write_text(json.dumps(index, indent=1))
+    os.replace(partial, root / INDEX_FILE)
+
+
 def _write_catalog(root: Path, parameters: dict[str, Any], progress: bool) -> None:
-    mesh_dir = root / MESH_DIR
-    mesh_dir.mkdir(parents=True, exist_ok=True)
+    (root / MESH_DIR).mkdir(parents=True, exist_ok=True)
     count = parameters["variants_per_category"]
     jobs = [(category, variant) for category in parameters["categories"] for variant in range(count)]
     entries = []
-    columns = (TextColumn("catalog {task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=Console(stderr=True), disable=not progress, transient=True) as bar:
+    with catalog_progress(progress) as bar:
         task = bar.add_task("", total=len(jobs))
         for category, variant in jobs:
             model_id = f"{category}_{variant:03d}"
             bar.update(task, description=model_id)
             mesh, family, symmetry, params = build_model(category, variant, parameters["seed"])
-            relative = f"{MESH_DIR}/{model_id}.ply"
-            (root / relative).write_bytes(mesh.export(file_type="ply", encoding="binary"))
             split = "test" if variant in held_out_variants(parameters["seed"], category, count) else "train"
-            entries.append({"id": model_id, "category": category, "family": family,
-                            "extents": [float(v) for v in mesh.extents], "symmetry": symmetry, "split": split,
-                            "mesh": relative, "faces": len(mesh.faces),
-                            "digest": mesh_digest(mesh.vertices, mesh.faces), "params": params})
+            entries.append(write_model(root, model_id, category, family, symmetry, split, mesh, params))
             bar.advance(task)
-    kept = {Path(entry["mesh"]).name for entry in entries}
-    for stale in mesh_dir.glob("*.ply"):
-        if stale.name not in kept:
-            stale.unlink()
-    index = {"version": INDEX_VERSION, "generator_version": GENERATOR_VERSION, "hash": content_hash(parameters, entries),
-             "build_key": build_key(parameters), "mesh_libraries": mesh_library_versions(), "parameters": parameters,
-             "categories": parameters["categories"], "models": entries}
-    partial = root / f"{INDEX_FILE}.partial"
-    partial.write_text(json.dumps(index, indent=1))
-    os.replace(partial, root / INDEX_FILE)
+    write_index(root, parameters, parameters["categories"], entries)
 
 
 def build_catalog(root: Path, *, seed: int = 0, variants_per_category: int = 12,
@@ -183,18 +213,22 @@ def build_catalog(root: Path, *, seed: int = 0, variants_per_category: int = 12,
     """Build (or rebuild) the catalog into ``root`` and load it."""
     root = Path(root)
     parameters = catalog_parameters(seed, variants_per_category, categories)
-    with _locked(root):
+    with catalog_lock(root):
         _write_catalog(root, parameters, progress)
     return Catalog.load(root)
 
 
 def _current(root: Path, expected_key: str) -> Catalog | None:
     """The catalog at ``root`` if it exists in this index version, was built under ``expected_key``
-    and has all its mesh files (a file read and a stat per model; the meshes are not re-read)."""
+    and has all its mesh files (a file read and a stat per model; the meshes are not re-read); an
+    imported catalog whatever its key and files, since its meshes come from a user's files, which
+    no build can remake."""
     try:
         catalog = Catalog.load(root)
     except (CatalogNotFound, CatalogOutdated):
         return None
+    if catalog.origin == "imported":
+        return catalog
     if catalog.build_key != expected_key or not all(model.mesh_path.is_file() for model in catalog.models):
         return None
     return catalog
@@ -205,7 +239,7 @@ def ensure_catalog(root: Path | None = None, **build_kwargs: Any) -> Catalog:
 
     ``build_kwargs`` are build_catalog's keywords; the stored build key must be the key of these
     parameters under the installed mesh libraries, otherwise the catalog is rebuilt (and gets a
-    new catalog hash if its meshes came out different).
+    new catalog hash if its meshes came out different). An imported catalog is returned as it is.
     """
     root = Path(root) if root is not None else default_catalog_dir()
     progress = build_kwargs.pop("progress", True)
@@ -214,7 +248,7 @@ def ensure_catalog(root: Path | None = None, **build_kwargs: Any) -> Catalog:
     catalog = _current(root, expected)
     if catalog is not None:
         return catalog
-    with _locked(root):
+    with catalog_lock(root):
         catalog = _current(root, expected)
         if catalog is None:
             _write_catalog(root, parameters, progress)

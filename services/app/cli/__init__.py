@@ -18,6 +18,7 @@ from services.app.cli import (
     dataset,
     demo,
     evaluate,
+    export,
     healthcheck,
     operator,
     prepare,
@@ -42,6 +43,7 @@ demo.register(app)
 prepare.register(app)
 healthcheck.register(app)
 score.register(app)
+export.register(app)
 evaluate.register(app)
 dataset.register(app)
 train.register(app)
