@@ -57,6 +57,10 @@ class EvalConfig:
     """Per scan."""
     segmentation: str = "learned"
     """Masks of every scan: a segmentation expert preset, or "oracle" (services.app.scan.DemoConfig)."""
+    odometry_model: str = "drift"
+    """The simulated base's odometry: "drift" (a real base's errors) or "perfect"."""
+    localisation: bool = True
+    """Fusion registers frames against its map to correct odometry's drift."""
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -89,7 +93,8 @@ def run_scans(config: EvalConfig, on_scan: Callable[[str, int, dict | None], Non
                 continue
             demo = DemoConfig(out=directory, seed=seed, method=method, max_views=config.max_views,
                               renderer=config.renderer, catalog=config.catalog, timeout_s=config.timeout_s,
-                              segmentation=config.segmentation)
+                              segmentation=config.segmentation, odometry_model=config.odometry_model,
+                              localisation=config.localisation)
             try:
                 report = run_demo(demo)
                 (directory / "failure.txt").unlink(missing_ok=True)
@@ -136,8 +141,8 @@ def aggregate(config: EvalConfig) -> dict[str, Any]:
     }
     failures = sorted(str(p.parent.relative_to(config.out)) for p in Path(config.out).glob("scans/*/*/failure.txt"))
     return {"seeds": config.seeds, "max_views": config.max_views, "renderer": config.renderer,
-            "segmentation": config.segmentation,
-            "failures": failures, **tables}
+            "segmentation": config.segmentation, "odometry": config.odometry_model,
+            "localisation": config.localisation, "failures": failures, **tables}
 
 
 def _cell(stat: dict[str, Any] | None, column: str) -> str:
@@ -162,6 +167,8 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
     seeds = results["seeds"]
     span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ",".join(map(str, seeds))
     text = [f"# recompose evaluation: {len(seeds)} rooms (seeds {span}), max {results['max_views']} views\n",
+            f"Masks {results.get('segmentation', 'learned')}, {results.get('odometry', 'drift')} odometry, "
+            f"localisation {'on' if results.get('localisation', True) else 'off'}, {results['renderer']} renderer.\n",
             "Mean ± std over rooms. DC metres, TC minutes, SC GB (peak summed PSS of all services).\n",
             markdown_table("Table 2 — online methods", results["table2_online"], TABLE2),
             markdown_table("Table 3 — recomposition ablations (replayed on the ours scans)",

@@ -17,6 +17,10 @@ def evaluate(seeds: Annotated[str, typer.Option(help="Room seeds, e.g. 0-9 or 1,
              segmentation: Annotated[str, typer.Option(
                  help="Masks: learned (the trained network), classical, or oracle (simulator ground truth "
                  "through its error model).")] = "learned",
+             odometry_model: Annotated[str, typer.Option(
+                 help="The simulated base's odometry: drift (a real base's errors) or perfect.")] = "drift",
+             localisation: Annotated[bool, typer.Option(
+                 help="Register frames against the map to correct odometry's drift.")] = True,
              replay: Annotated[bool, typer.Option(help="Table 3 by replaying the ours scans.")] = True,
              catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
              ) -> None:
@@ -26,6 +30,7 @@ def evaluate(seeds: Annotated[str, typer.Option(help="Room seeds, e.g. 0-9 or 1,
     from services.app.evaluation import NBV_ABLATIONS, ONLINE, EvalConfig, parse_seeds
     from services.app.evaluation import evaluate as run
     from services.planner.methods import METHODS
+    from sim.odometry import MODELS
 
     console = Console(stderr=True)
     try:
@@ -33,8 +38,11 @@ def evaluate(seeds: Annotated[str, typer.Option(help="Room seeds, e.g. 0-9 or 1,
         unknown = [m for m in chosen if m not in METHODS]
         if unknown:
             raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
+        if odometry_model not in MODELS:
+            raise ValueError(f"unknown odometry model {odometry_model!r}; known: {', '.join(MODELS)}")
         config = EvalConfig(seeds=parse_seeds(seeds), methods=chosen, out=out, max_views=max_views,
-                            renderer=renderer, replay=replay, catalog=catalog, segmentation=segmentation)
+                            renderer=renderer, replay=replay, catalog=catalog, segmentation=segmentation,
+                            odometry_model=odometry_model, localisation=localisation)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     total = len(config.seeds) * len(config.methods)

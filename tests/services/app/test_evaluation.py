@@ -14,6 +14,7 @@ from services.app.evaluation import (
     parse_seeds,
     scan_dir,
     summarise,
+    write_markdown,
 )
 
 
@@ -59,6 +60,12 @@ def test_tables_come_from_the_reports_of_the_configured_seeds(tmp_path):
     table = markdown_table("Table 2", results["table2_online"], ("DC", "PA", "GE"))
     assert "| ours | 2 | 15.0 ± 5.0 | 0.750 ± 0.250 | – |" in table
     assert "DC ↓" in table and "PA ↑" in table
+    perfect = aggregate(EvalConfig(seeds=[0], methods=["ours"], out=tmp_path, odometry_model="perfect",
+                                   localisation=False))
+    assert (results["odometry"], results["localisation"]) == ("drift", True)
+    assert (perfect["odometry"], perfect["localisation"]) == ("perfect", False)
+    write_markdown(perfect, tmp_path / "results.md")
+    assert "Masks learned, perfect odometry, localisation off, raycast renderer." in (tmp_path / "results.md").read_text()
 
 
 @pytest.mark.slow
