@@ -1,0 +1,273 @@
+"""Screenshots of rerun's web viewer in headless Chromium, and a check of what they show.
+
+Run by ``deploy/check-viewers.sh`` (not part of the test suite: it needs Chromium and minutes of
+software rendering). Given a demo's output directory (``scan.rrd`` and ``recomposition.json``), it
+serves the recording to rerun's web viewer on loopback and drives Chromium over the DevTools
+protocol on a pipe (``--remote-debugging-pipe``: no extra Python package), WebGL through
+SwiftShader. Two screenshots:
+
+- the viewer as a user sees it (the viewer's own layout), saved where ``--png`` says;
+- a check view: only the layout and the placed models, from a fixed eye, on a plain background.
+  For every object of ``recomposition.json`` the eye's projection (rerun's: 55° vertical field of
+  view, centred on the view) of its box must hold pixels of its category's hue, more of them than
+  the view holds on average, or the check fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import colorsys
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from PIL import Image
+from rerun.chunk import RrdReader
+
+from common.geometry import quat_to_matrix
+from common.obb import obb_corners
+from services.app.launcher import free_port
+from services.app.viewer.entities import FLOOR, MODELS, WALLS
+from services.app.viewer.sinks import APPLICATION, layout
+from services.recorder.exports import category_colour
+
+WINDOW = (1600, 900)
+"""Browser viewport, CSS pixels (device scale 1)."""
+BACKGROUND = (16, 24, 32)
+"""The check view's plain background colour, so the view's rectangle can be found in the screenshot."""
+FOV_Y_RAD = np.radians(55.0)
+"""rerun's default vertical field of view of a 3D view's eye (re_view_spatial eye.rs, DEFAULT_FOV_Y)."""
+HUE_TOLERANCE = 0.02
+"""How far (of a full turn) a pixel's hue may be from its category's; category hues are 1/14 apart."""
+
+
+class Chromium:
+    """Headless Chromium driven over the DevTools protocol on a pipe (fds 3 and 4 of the child)."""
+
+    def __init__(self, url: str, log_path: Path):
+        to_child, self._to_chromium = os.pipe()
+        self._from_chromium, from_child = os.pipe()
+
+        def pipes_on_3_and_4() -> None:
+            inbound, outbound = os.dup(to_child), os.dup(from_child)
+            os.dup2(inbound, 3)
+            os.dup2(outbound, 4)
+
+        self._log = open(log_path, "w")  # noqa: SIM115 - open for the browser's lifetime
+        self.process = subprocess.Popen(
+            [shutil.which("chromium") or "chromium", "--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
+             f"--window-size={WINDOW[0]},{WINDOW[1]}", "--remote-debugging-pipe", url],
+            preexec_fn=pipes_on_3_and_4, close_fds=False, stdout=self._log, stderr=subprocess.STDOUT)
+        os.close(to_child)
+        os.close(from_child)
+        self._buffer = b""
+        self._id = 0
+        pages = [t for t in self.call("Target.getTargets")["targetInfos"] if t["type"] == "page"]
+        self._session = self.call("Target.attachToTarget", {"targetId": pages[0]["targetId"], "flatten": True})["sessionId"]
+        self.call("Emulation.setDeviceMetricsOverride", {"width": WINDOW[0], "height": WINDOW[1],
+                                                         "deviceScaleFactor": 1, "mobile": False}, page=True)
+
+    def call(self, method: str, params: dict | None = None, page: bool = False) -> dict:
+        """Send one DevTools command and wait for its result (events in between are dropped)."""
+        self._id += 1
+        command = {"id": self._id, "method": method, "params": params or {}}
+        if page:
+            command["sessionId"] = self._session
+        os.write(self._to_chromium, json.dumps(command).encode() + b"\0")
+        while True:
+            while b"\0" not in self._buffer:
+                chunk = os.read(self._from_chromium, 1 << 20)
+                if not chunk:
+                    raise RuntimeError("chromium closed its DevTools pipe (see its log)")
+                self._buffer += chunk
+            raw, self._buffer = self._buffer.split(b"\0", 1)
+            reply = json.loads(raw)
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply["result"]
+
+    def screenshot(self) -> np.ndarray:
+        """(H, W, 3) uint8 of the page now."""
+        png = base64.b64decode(self.call("Page.captureScreenshot", {"format": "png"}, page=True)["data"])
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+    def settled(self, timeout_s: float, period_s: float = 10.0) -> np.ndarray:
+        """A screenshot once two in a row agree (below the viewer's top bar, whose latency figure
+        ticks), or the last one after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        previous = None
+        while True:
+            time.sleep(period_s)
+            shot = self.screenshot()
+            if previous is not None and np.abs(shot[40:].astype(int) - previous[40:].astype(int)).mean() < 0.5:
+                return shot
+            if time.monotonic() > deadline:
+                print(f"  the page did not settle within {timeout_s:.0f} s; using the last screenshot")
+                return shot
+            previous = shot
+
+    def close(self) -> None:
+        self.process.terminate()
+        self.process.wait(timeout=30)
+        self._log.close()
+
+
+def served(recording_path: Path, blueprint: rrb.Blueprint) -> tuple[rr.RecordingStream, str]:
+    """The recording's chunks re-sent to a new recording served to rerun's web viewer with
+    ``blueprint``, and the viewer's URL."""
+    from urllib.parse import quote
+
+    recording = rr.RecordingStream(APPLICATION)
+    server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=free_port())
+    recording.set_sinks(server, default_blueprint=blueprint)
+    rr.send_chunks(RrdReader(recording_path).stream(), recording=recording)
+    recording.flush()
+    web_port = free_port()
+    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=server.uri)
+    return recording, f"http://127.0.0.1:{web_port}/?url={quote(server.uri, safe='')}"
+
+
+def shot(recording_path: Path, blueprint: rrb.Blueprint, log_path: Path, timeout_s: float) -> np.ndarray:
+    recording, url = served(recording_path, blueprint)
+    browser = Chromium(url, log_path)
+    try:
+        return browser.settled(timeout_s)
+    finally:
+        browser.close()
+        recording.disconnect()
+
+
+def eye_for(objects: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Eye position and look target: above the objects' centroid, looking down at 60° from the south."""
+    centres = np.array([o["translation"] for o in objects], dtype=float)
+    target = centres.mean(axis=0)
+    spread = float(np.ptp(centres[:, :2], axis=0).max()) + 1.0
+    distance = spread / (2 * np.tan(FOV_Y_RAD / 2)) * 1.3
+    return target + distance * np.array([0.0, -np.cos(np.radians(60)), np.sin(np.radians(60))]), target
+
+
+def check_view(position: np.ndarray, target: np.ndarray) -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Spatial3DView(origin="world", contents=[f"+ {MODELS}/**", f"+ {FLOOR}", f"+ {WALLS}"], titlebar=False,
+                          background=[*BACKGROUND, 255], line_grid=rrb.LineGrid3D(visible=False),
+                          eye_controls=rrb.EyeControls3D(position=position, look_target=target, eye_up=[0, 0, 1])),
+        collapse_panels=True)
+
+
+def project(points: np.ndarray, position: np.ndarray, target: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:
+    """Pixel (u, v) of world points (N, 3) through rerun's eye at ``position`` looking at ``target``
+    (z up), into the view rectangle (left, top, right, bottom)."""
+    forward = (target - position) / np.linalg.norm(target - position)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    relative = np.asarray(points, dtype=float) - position
+    depth = relative @ forward
+    left, top, width, height = rect[0], rect[1], rect[2] - rect[0], rect[3] - rect[1]
+    focal = 1.0 / np.tan(FOV_Y_RAD / 2)
+    x_ndc = (relative @ right) / depth * focal / (width / height)
+    y_ndc = (relative @ up) / depth * focal
+    return np.stack([left + width / 2 * (1 + x_ndc), top + height / 2 * (1 - y_ndc)], axis=1)
+
+
+def hue_mask(image: np.ndarray, hue: float) -> np.ndarray:
+    """Pixels of ``image`` (H, W, 3) whose hue is within HUE_TOLERANCE of ``hue`` and that are coloured
+    (saturation and value at least 0.25): the category's colour, whatever the shading."""
+    hsv = np.asarray(Image.fromarray(image).convert("HSV"), dtype=np.float64) / 255
+    distance = np.abs(hsv[..., 0] - hue)
+    distance = np.minimum(distance, 1 - distance)
+    return (distance < HUE_TOLERANCE) & (hsv[..., 1] >= 0.25) & (hsv[..., 2] >= 0.25)
+
+
+def view_rect(image: np.ndarray) -> tuple[int, int, int, int]:
+    """(left, top, right, bottom) of the check view: the bounding box of its background colour."""
+    plain = np.all(np.abs(image.astype(int) - BACKGROUND) <= 3, axis=2)
+    rows, columns = np.nonzero(plain)
+    if rows.size == 0:
+        raise RuntimeError("the check view's background is nowhere in the screenshot: the viewer did not render")
+    return int(columns.min()), int(rows.min()), int(columns.max()) + 1, int(rows.max()) + 1
+
+
+def polygon_mask(shape: tuple[int, int], corners: np.ndarray) -> np.ndarray:
+    """Pixels inside the convex hull of projected corners (N, 2)."""
+    from PIL import ImageDraw
+    from scipy.spatial import ConvexHull
+
+    hull = corners[ConvexHull(corners).vertices]
+    canvas = Image.new("1", (shape[1], shape[0]), 0)
+    ImageDraw.Draw(canvas).polygon([tuple(p) for p in hull], fill=1)
+    return np.asarray(canvas, dtype=bool)
+
+
+def check_colours(image: np.ndarray, objects: list[dict], extents: dict[str, np.ndarray], position: np.ndarray,
+                  target: np.ndarray) -> list[str]:
+    """One failure line per object whose category hue does not show where its box projects."""
+    rect = view_rect(image)
+    failures = []
+    for obj in objects:
+        colour = category_colour(obj["category"])[:3] / 255
+        hue = colorsys.rgb_to_hsv(*colour)[0]
+        if obj["cad_id"] not in extents:
+            failures.append(f"{obj['category']} #{obj['id']} ({obj['cad_id']} is not in the catalog)")
+            continue
+        box = extents[obj["cad_id"]] * np.asarray(obj["scale"])
+        corners = obb_corners(np.asarray(obj["translation"]), quat_to_matrix(np.asarray(obj["rotation"])), box)
+        inside = polygon_mask(image.shape[:2], project(corners, position, target, rect))
+        matching = hue_mask(image, hue)
+        share, overall = matching[inside].mean() if inside.any() else 0.0, matching[rect[1]:rect[3], rect[0]:rect[2]].mean()
+        verdict = "ok" if share > max(2 * overall, 0.03) else "MISSING"
+        print(f"  {obj['category']:>10} #{obj['id']:<3} {inside.sum():6d} px, {100 * share:5.1f} % its hue "
+              f"(view {100 * overall:4.1f} %): {verdict}")
+        if verdict != "ok":
+            failures.append(f"{obj['category']} #{obj['id']}")
+    return failures
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path, help="a demo's output directory (scan.rrd, recomposition.json)")
+    parser.add_argument("--png", type=Path, help="where to save the screenshot of the viewer's own layout")
+    parser.add_argument("--catalog", type=Path, help="catalog root (default: the cache dir)")
+    parser.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for each page to settle")
+    arguments = parser.parse_args()
+    from common.catalog import Catalog
+
+    recording_path, objects = arguments.out / "scan.rrd", json.loads((arguments.out / "recomposition.json").read_text())["objects"]
+    if not objects:
+        print("the recomposition places no object: nothing to check")
+        return 1
+    catalog = Catalog.load(arguments.catalog)
+    extents = {o["cad_id"]: np.asarray(catalog.get(o["cad_id"]).extents) for o in objects
+               if o["cad_id"] in {m.id for m in catalog.models}}
+    if arguments.png is not None:
+        print("screenshot of the viewer's layout ...")
+        image = shot(recording_path, layout(), arguments.out / "chromium-layout.log", arguments.timeout)
+        arguments.png.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(image).quantize(256).save(arguments.png, optimize=True)  # a palette: a third of the bytes
+        print(f"  saved {arguments.png}")
+    position, target = eye_for(objects)
+    print("screenshot of the check view ...")
+    image = shot(recording_path, check_view(position, target), arguments.out / "chromium-check.log", arguments.timeout)
+    Image.fromarray(image).save(arguments.out / "viewer-check.png")
+    failures = check_colours(image, objects, extents, position, target)
+    if failures:
+        print(f"category colours missing where their poses project: {', '.join(failures)} "
+              f"(see {arguments.out / 'viewer-check.png'})")
+        return 1
+    print(f"every placed model's category colour shows where its pose projects ({len(objects)} objects)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
