@@ -165,7 +165,8 @@ def check_view(position: np.ndarray, target: np.ndarray) -> rrb.Blueprint:
         collapse_panels=True)
 
 
-def project(points: np.ndarray, position: np.ndarray, target: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:
+def project(points: np.ndarray, position: np.ndarray, target: np.ndarray,
+            rect: tuple[int, int, int, int]) -> np.ndarray:
     """Pixel (u, v) of world points (N, 3) through rerun's eye at ``position`` looking at ``target``
     (z up), into the view rectangle (left, top, right, bottom)."""
     forward = (target - position) / np.linalg.norm(target - position)
@@ -225,7 +226,8 @@ def check_colours(image: np.ndarray, objects: list[dict], extents: dict[str, np.
         corners = obb_corners(np.asarray(obj["translation"]), quat_to_matrix(np.asarray(obj["rotation"])), box)
         inside = polygon_mask(image.shape[:2], project(corners, position, target, rect))
         matching = hue_mask(image, hue)
-        share, overall = matching[inside].mean() if inside.any() else 0.0, matching[rect[1]:rect[3], rect[0]:rect[2]].mean()
+        share = matching[inside].mean() if inside.any() else 0.0
+        overall = matching[rect[1]:rect[3], rect[0]:rect[2]].mean()
         verdict = "ok" if share > max(2 * overall, 0.03) else "MISSING"
         print(f"  {obj['category']:>10} #{obj['id']:<3} {inside.sum():6d} px, {100 * share:5.1f} % its hue "
               f"(view {100 * overall:4.1f} %): {verdict}")
@@ -243,7 +245,8 @@ def main() -> int:
     arguments = parser.parse_args()
     from common.catalog import Catalog
 
-    recording_path, objects = arguments.out / "scan.rrd", json.loads((arguments.out / "recomposition.json").read_text())["objects"]
+    recording_path = arguments.out / "scan.rrd"
+    objects = json.loads((arguments.out / "recomposition.json").read_text())["objects"]
     if not objects:
         print("the recomposition places no object: nothing to check")
         return 1

@@ -25,6 +25,7 @@ from common.geometry import camera_pose
 from common.messages import (
     FREE,
     OBSTACLE,
+    UNKNOWN,
     Interest,
     Layout,
     Message,
@@ -83,9 +84,11 @@ POINT_RADIUS_M = 0.008
 """Radius of a drawn object-cloud point, metres."""
 ROS_MAP_VALUES = np.array([255, 0, 100], dtype=np.uint8)
 """Occupancy cell (unknown, free, obstacle) -> the ROS nav_msgs/OccupancyGrid value rerun's RvizMap colormap reads."""
-INTEREST_COLOURS = {"frontier_points": (80, 160, 255), "object_points": (255, 170, 0), "relation_points": (200, 80, 255)}
+INTEREST_COLOURS = {"frontier_points": (80, 160, 255), "object_points": (255, 170, 0),
+                    "relation_points": (200, 80, 255)}
 WALL_COLOUR, FLOOR_COLOUR = (140, 110, 90), (60, 170, 90)
-PLANNED_COLOUR, DRIVEN_COLOUR, CHOSEN_COLOUR, UNREACHABLE_COLOUR = (230, 60, 60), (40, 90, 230), (40, 200, 80), (120, 120, 120)
+PLANNED_COLOUR, DRIVEN_COLOUR = (230, 60, 60), (40, 90, 230)
+CHOSEN_COLOUR, UNREACHABLE_COLOUR = (40, 200, 80), (120, 120, 120)
 
 
 @dataclass
@@ -138,7 +141,7 @@ def heat_colours(heat: np.ndarray) -> np.ndarray:
 def occupancy_values(grid: OccupancyGrid) -> np.ndarray:
     """(H, W) uint8 ROS occupancy values of a grid (255 unknown, 0 free, 100 obstacle)."""
     cells = np.asarray(grid.cells)
-    values = np.full(cells.shape, ROS_MAP_VALUES[0], dtype=np.uint8)
+    values = np.full(cells.shape, ROS_MAP_VALUES[UNKNOWN], dtype=np.uint8)
     values[cells == FREE] = ROS_MAP_VALUES[FREE]
     values[cells == OBSTACLE] = ROS_MAP_VALUES[OBSTACLE]
     return values
@@ -151,7 +154,8 @@ def wall_outlines(layout: Layout) -> list[np.ndarray]:
         bottom = layout.floor_z
         top = bottom + wall.height
         (x0, y0), (x1, y1) = wall.p0, wall.p1
-        outlines.append(np.array([[x0, y0, bottom], [x1, y1, bottom], [x1, y1, top], [x0, y0, top], [x0, y0, bottom]]))
+        outlines.append(np.array([[x0, y0, bottom], [x1, y1, bottom], [x1, y1, top], [x0, y0, top],
+                                  [x0, y0, bottom]]))
     return outlines
 
 
@@ -167,9 +171,12 @@ class SceneLogger:
     def __init__(self, recording: rr.RecordingStream, config: LogConfig | None = None):
         self.recording = recording
         self.config = config or LogConfig()
-        if self.config.frame_downscale < 1 or not 1 <= self.config.jpeg_quality <= 100:
-            raise ValueError(f"frame_downscale >= 1 and jpeg_quality in 1-100 expected, got "
-                             f"{self.config.frame_downscale} and {self.config.jpeg_quality}")
+        config = self.config
+        if config.frame_downscale < 1 or not 1 <= config.jpeg_quality <= 100 or config.max_cloud_points < 1 \
+                or config.max_heat_voxels < 0:
+            raise ValueError(f"expected frame_downscale >= 1, jpeg_quality in 1-100, max_cloud_points >= 1 and "
+                             f"max_heat_voxels >= 0, got {config.frame_downscale}, {config.jpeg_quality}, "
+                             f"{config.max_cloud_points} and {config.max_heat_voxels}")
         self.catalog = self._open_catalog(self.config.catalog)
         self._meshes: dict[str, rr.Mesh3D] = {}
         self.recording.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -338,9 +345,9 @@ class SceneLogger:
         self.recording.log(CANDIDATES, rr.Arrows3D(origins=origins, vectors=ARROW_M * headings, colors=colours))
         if 0 <= interest.chosen < len(candidates):
             chosen = candidates[interest.chosen]
-            self.recording.log(CHOSEN, rr.Arrows3D(origins=origins[interest.chosen], vectors=1.5 * ARROW_M * headings[interest.chosen],
-                                                   colors=CHOSEN_COLOUR, radii=0.02,
-                                                   labels=f"chosen: heat {chosen.heat:.2f}, {chosen.cost:.1f} m"))
+            self.recording.log(CHOSEN, rr.Arrows3D(
+                origins=origins[interest.chosen], vectors=1.5 * ARROW_M * headings[interest.chosen],
+                colors=CHOSEN_COLOUR, radii=0.02, labels=f"chosen: heat {chosen.heat:.2f}, {chosen.cost:.1f} m"))
         else:
             self.recording.log(CHOSEN, rr.Clear(recursive=False))
 
@@ -359,8 +366,9 @@ class SceneLogger:
         intrinsics, resolution, height = self._camera
         pose = camera_pose(np.array([goal.target.x, goal.target.y, height]), goal.target.yaw, goal.camera_pitch)
         self.recording.log(GOAL, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
-                           rr.Pinhole(image_from_camera=intrinsics, resolution=resolution, camera_xyz=rr.ViewCoordinates.RDF,
-                                      image_plane_distance=FRUSTUM_DEPTH_M, color=CHOSEN_COLOUR))
+                           rr.Pinhole(image_from_camera=intrinsics, resolution=resolution,
+                                      camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=FRUSTUM_DEPTH_M,
+                                      color=CHOSEN_COLOUR))
 
     def _drive_to(self, pose: RobotPose) -> None:
         point = np.array([pose.x, pose.y, PATH_Z_M])
