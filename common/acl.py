@@ -132,6 +132,8 @@ TRAFFIC: dict[str, Grant] = {
                                    _workers_alive("retrieval"))),
     "recorder": _per_robot("recorder", subscribes=_topics("**")),
     "operator": Grant(publishes=_topics(keys.OPERATOR_COMMAND), subscribes=_topics(keys.OPERATOR_STATE)),
+    "viewer": Grant(subscribes=_topics(keys.RGBD, keys.FUSION_STATE, keys.RECOMPOSITION, keys.INTEREST, keys.NAV_GOAL,
+                                       keys.NAV_STATUS, keys.VIEW, keys.SCAN_DONE)),
     "bridge": Grant(publishes=ROS_TO_CAPTURE, subscribes=ROS_FROM_CAPTURE, serves=ROS_ACTIONS,
                     tokens=_ros("tf_static/**"), queries=_ros("tf_static/**")),
     "segmentation": _expert("segmentation"),

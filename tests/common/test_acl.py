@@ -245,6 +245,10 @@ MATRIX = [
     ("put", "bridge", "fusion", "recompose/{r}/sensor/rgbd", DENY),
     ("serve", "bridge", "capture", "{r}/navigate_to_pose/_action/send_goal", ALLOW),
     ("query", "planner", "bridge", "{r}/navigate_to_pose/_action/send_goal", DENY),
+    ("subscribe", "viewer", "capture", "recompose/{r}/sensor/rgbd", ALLOW),
+    ("subscribe", "viewer", "planner", "recompose/{r}/recomposition", ALLOW),
+    ("put", "viewer", "capture", "recompose/{r}/nav/goal", DENY),
+    ("put", "viewer", "capture", "recompose/{r}/operator/command", DENY),
 ]
 
 

@@ -21,7 +21,7 @@ from common import acl, certs
 ROBOT_HOST, WORKSTATION_HOST = "robot", "ws"
 HOSTS = {"capture": ROBOT_HOST, "fusion": ROBOT_HOST, "bridge": ROBOT_HOST, "planner": WORKSTATION_HOST,
          "recorder": WORKSTATION_HOST, "perception": WORKSTATION_HOST, "retrieval": WORKSTATION_HOST,
-         "operator": "laptop"}
+         "operator": "laptop", "viewer": "laptop"}
 """Where each role's certificate is issued, as in the robot + workstation split."""
 
 
