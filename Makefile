@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 SEED   ?= 0
 
-.PHONY: setup lock demo test test-all bench lint docs image base-image clean
+.PHONY: setup lock demo test test-all bench lint docs check-viewers image base-image clean
 
 setup: $(STAMP)
 
@@ -60,6 +60,15 @@ lint: setup
 docs: setup
 	$(PY) -m common.message_docs > docs/messages.md
 	$(PY) -m services.app.config_docs
+
+# The viewers proven in headless Chromium (not CI: minutes of software rendering): rerun's web viewer
+# and scene.glb in three.js on a fresh demo, screenshots docs/viewer.png and docs/glb.png
+# (deploy/check-viewers.sh). Chromium comes from apt when missing (not in system-packages.sh: CI
+# does not need it); three.js, pinned, from the npm registry into deploy/glb_viewer/vendor/ (ignored).
+check-viewers: setup
+	@command -v chromium > /dev/null || { sudo=$$([ "$$(id -u)" -eq 0 ] || echo sudo); \
+	  $$sudo apt-get update && $$sudo apt-get install -y chromium; }
+	./deploy/check-viewers.sh
 
 # The docker image, built from the lock without a registry: BASE is any Debian bookworm image (see
 # base-image), the wheels PyPI does not serve as wheels come from this machine's pip, and pip in

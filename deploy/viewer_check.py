@@ -3,8 +3,7 @@
 Run by ``deploy/check-viewers.sh`` (not part of the test suite: it needs Chromium and minutes of
 software rendering). Given a demo's output directory (``scan.rrd`` and ``recomposition.json``), it
 serves the recording to rerun's web viewer on loopback and drives Chromium over the DevTools
-protocol on a pipe (``--remote-debugging-pipe``: no extra Python package), WebGL through
-SwiftShader. Two screenshots:
+protocol on a pipe (``deploy/headless_chromium.py``), WebGL through SwiftShader. Two screenshots:
 
 - the viewer as a user sees it (the viewer's own layout), saved where ``--png`` says;
 - a check view: only the layout and the placed models, from a fixed eye, on a plain background.
@@ -16,20 +15,15 @@ SwiftShader. Two screenshots:
 from __future__ import annotations
 
 import argparse
-import base64
 import colorsys
-import io
 import json
-import os
-import shutil
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from headless_chromium import Chromium, hue_mask, polygon_mask
 from PIL import Image
 from rerun.chunk import RrdReader
 
@@ -46,81 +40,6 @@ BACKGROUND = (16, 24, 32)
 """The check view's plain background colour, so the view's rectangle can be found in the screenshot."""
 FOV_Y_RAD = np.radians(55.0)
 """rerun's default vertical field of view of a 3D view's eye (re_view_spatial eye.rs, DEFAULT_FOV_Y)."""
-HUE_TOLERANCE = 0.02
-"""How far (of a full turn) a pixel's hue may be from its category's; category hues are 1/14 apart."""
-
-
-class Chromium:
-    """Headless Chromium driven over the DevTools protocol on a pipe (fds 3 and 4 of the child)."""
-
-    def __init__(self, url: str, log_path: Path):
-        to_child, self._to_chromium = os.pipe()
-        self._from_chromium, from_child = os.pipe()
-
-        def pipes_on_3_and_4() -> None:
-            inbound, outbound = os.dup(to_child), os.dup(from_child)
-            os.dup2(inbound, 3)
-            os.dup2(outbound, 4)
-
-        self._log = open(log_path, "w")  # noqa: SIM115 - open for the browser's lifetime
-        self.process = subprocess.Popen(
-            [shutil.which("chromium") or "chromium", "--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
-             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
-             f"--window-size={WINDOW[0]},{WINDOW[1]}", "--remote-debugging-pipe", url],
-            preexec_fn=pipes_on_3_and_4, close_fds=False, stdout=self._log, stderr=subprocess.STDOUT)
-        os.close(to_child)
-        os.close(from_child)
-        self._buffer = b""
-        self._id = 0
-        pages = [t for t in self.call("Target.getTargets")["targetInfos"] if t["type"] == "page"]
-        self._session = self.call("Target.attachToTarget", {"targetId": pages[0]["targetId"], "flatten": True})["sessionId"]
-        self.call("Emulation.setDeviceMetricsOverride", {"width": WINDOW[0], "height": WINDOW[1],
-                                                         "deviceScaleFactor": 1, "mobile": False}, page=True)
-
-    def call(self, method: str, params: dict | None = None, page: bool = False) -> dict:
-        """Send one DevTools command and wait for its result (events in between are dropped)."""
-        self._id += 1
-        command = {"id": self._id, "method": method, "params": params or {}}
-        if page:
-            command["sessionId"] = self._session
-        os.write(self._to_chromium, json.dumps(command).encode() + b"\0")
-        while True:
-            while b"\0" not in self._buffer:
-                chunk = os.read(self._from_chromium, 1 << 20)
-                if not chunk:
-                    raise RuntimeError("chromium closed its DevTools pipe (see its log)")
-                self._buffer += chunk
-            raw, self._buffer = self._buffer.split(b"\0", 1)
-            reply = json.loads(raw)
-            if reply.get("id") == self._id:
-                if "error" in reply:
-                    raise RuntimeError(f"{method}: {reply['error']}")
-                return reply["result"]
-
-    def screenshot(self) -> np.ndarray:
-        """(H, W, 3) uint8 of the page now."""
-        png = base64.b64decode(self.call("Page.captureScreenshot", {"format": "png"}, page=True)["data"])
-        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-
-    def settled(self, timeout_s: float, period_s: float = 10.0) -> np.ndarray:
-        """A screenshot once two in a row agree (below the viewer's top bar, whose latency figure
-        ticks), or the last one after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        previous = None
-        while True:
-            time.sleep(period_s)
-            shot = self.screenshot()
-            if previous is not None and np.abs(shot[40:].astype(int) - previous[40:].astype(int)).mean() < 0.5:
-                return shot
-            if time.monotonic() > deadline:
-                print(f"  the page did not settle within {timeout_s:.0f} s; using the last screenshot")
-                return shot
-            previous = shot
-
-    def close(self) -> None:
-        self.process.terminate()
-        self.process.wait(timeout=30)
-        self._log.close()
 
 
 def served(recording_path: Path, blueprint: rrb.Blueprint) -> tuple[rr.RecordingStream, str]:
@@ -140,7 +59,7 @@ def served(recording_path: Path, blueprint: rrb.Blueprint) -> tuple[rr.Recording
 
 def shot(recording_path: Path, blueprint: rrb.Blueprint, log_path: Path, timeout_s: float) -> np.ndarray:
     recording, url = served(recording_path, blueprint)
-    browser = Chromium(url, log_path)
+    browser = Chromium(url, log_path, WINDOW)
     try:
         return browser.settled(timeout_s)
     finally:
@@ -182,15 +101,6 @@ def project(points: np.ndarray, position: np.ndarray, target: np.ndarray,
     return np.stack([left + width / 2 * (1 + x_ndc), top + height / 2 * (1 - y_ndc)], axis=1)
 
 
-def hue_mask(image: np.ndarray, hue: float) -> np.ndarray:
-    """Pixels of ``image`` (H, W, 3) whose hue is within HUE_TOLERANCE of ``hue`` and that are coloured
-    (saturation and value at least 0.25): the category's colour, whatever the shading."""
-    hsv = np.asarray(Image.fromarray(image).convert("HSV"), dtype=np.float64) / 255
-    distance = np.abs(hsv[..., 0] - hue)
-    distance = np.minimum(distance, 1 - distance)
-    return (distance < HUE_TOLERANCE) & (hsv[..., 1] >= 0.25) & (hsv[..., 2] >= 0.25)
-
-
 def view_rect(image: np.ndarray) -> tuple[int, int, int, int]:
     """(left, top, right, bottom) of the check view: the bounding box of its background colour."""
     plain = np.all(np.abs(image.astype(int) - BACKGROUND) <= 3, axis=2)
@@ -198,17 +108,6 @@ def view_rect(image: np.ndarray) -> tuple[int, int, int, int]:
     if rows.size == 0:
         raise RuntimeError("the check view's background is nowhere in the screenshot: the viewer did not render")
     return int(columns.min()), int(rows.min()), int(columns.max()) + 1, int(rows.max()) + 1
-
-
-def polygon_mask(shape: tuple[int, int], corners: np.ndarray) -> np.ndarray:
-    """Pixels inside the convex hull of projected corners (N, 2)."""
-    from PIL import ImageDraw
-    from scipy.spatial import ConvexHull
-
-    hull = corners[ConvexHull(corners).vertices]
-    canvas = Image.new("1", (shape[1], shape[0]), 0)
-    ImageDraw.Draw(canvas).polygon([tuple(p) for p in hull], fill=1)
-    return np.asarray(canvas, dtype=bool)
 
 
 def check_colours(image: np.ndarray, objects: list[dict], extents: dict[str, np.ndarray], position: np.ndarray,

@@ -7,8 +7,12 @@ of ``recompositions.jsonl`` carry the same keys plus ``iteration``, ``scan``, ``
 object's ``obb`` (for plots of accuracy versus views).
 
 ``scene.glb`` holds the layout (the floor polygon as a thin slab, each wall as a box) and every
-placed catalog model, R·(s ⊙ x) + t, coloured by category; nodes are named ``floor``,
-``wall_<i>`` and ``object_<id>``.
+placed catalog model, R·(s ⊙ x) + t. One root node, ``room``, carries the turn from the room's
+z-up frame to glTF's y-up (:data:`Z_UP_TO_Y_UP`); its children are named ``floor``, ``wall_<i>``
+and ``object_<id>`` and hold room coordinates. Each category has one material, named after it,
+whose colour is :func:`category_colour` (``floor`` and ``wall`` have their own), so any glTF viewer
+shows the colours of ``topdown.png`` and the live viewer. ``deploy/glb_check.py`` loads the file in
+three.js and checks it stands up.
 """
 
 from __future__ import annotations
@@ -25,6 +29,12 @@ from common.obb import OBB
 
 FLOOR_THICKNESS_M = 0.02
 WALL_THICKNESS_M = 0.05
+FLOOR_COLOUR = np.array([210, 200, 185, 255], dtype=np.uint8)
+"""sRGB(A) of the floor slab."""
+WALL_COLOUR = np.array([235, 235, 235, 255], dtype=np.uint8)
+"""sRGB(A) of the walls."""
+ROOT_NODE = "room"
+"""The glTF root node's name: it holds :data:`Z_UP_TO_Y_UP`, every other node is its child."""
 Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 """The root transform from the room's frame (z up) to glTF's (y up): (x, y, z) -> (x, z, -y), a
 rotation of -90° about x, so a viewer shows the floor level and the room's +y as glTF's -z."""
@@ -92,19 +102,47 @@ def category_colour(category: str) -> np.ndarray:
     return np.array([red * 255, green * 255, blue * 255, 255], dtype=np.uint8)
 
 
-def _box_mesh(center: np.ndarray, yaw_direction: np.ndarray, extents: np.ndarray, colour: np.ndarray):
+def srgb_to_linear(colour: np.ndarray) -> np.ndarray:
+    """Linear RGBA floats (4,) in [0, 1] of an sRGB(A) uint8 colour (4,): glTF's ``baseColorFactor``
+    is linear (glTF 2.0 §3.9.2), so a viewer shows ``colour`` only once it is converted (IEC 61966-2-1;
+    alpha stays linear)."""
+    colour = np.asarray(colour)
+    if colour.shape != (4,):
+        raise ValueError(f"expected an RGBA colour (4,), got {colour.shape}")
+    encoded = colour.astype(float) / 255
+    linear = np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+    return np.append(linear[:3], encoded[3])
+
+
+def _material(name: str, colour: np.ndarray):
+    """A matte, non-metallic glTF material named ``name`` that shows the sRGB(A) uint8 ``colour``
+    (glTF's default metallic factor is 1, which renders dark without an environment map). Equal
+    materials are written once, so the objects of a category share theirs."""
+    from trimesh.visual.material import PBRMaterial
+
+    return PBRMaterial(name=name, baseColorFactor=srgb_to_linear(colour), metallicFactor=0.0, roughnessFactor=0.9)
+
+
+def _painted(mesh, name: str, colour: np.ndarray):
+    """``mesh`` with :func:`_material` as its only visual (no vertex colours)."""
+    from trimesh.visual import TextureVisuals
+
+    mesh.visual = TextureVisuals(material=_material(name, colour))
+    return mesh
+
+
+def _box_mesh(center: np.ndarray, yaw_direction: np.ndarray, extents: np.ndarray):
     import trimesh
 
     direction = yaw_direction / np.linalg.norm(yaw_direction)
     rotation = np.array([[direction[0], -direction[1], 0.0], [direction[1], direction[0], 0.0], [0.0, 0.0, 1.0]])
-    mesh = trimesh.creation.box(extents=extents, transform=make_pose(rotation, center))
-    mesh.visual.face_colors = colour
-    return mesh
+    return trimesh.creation.box(extents=extents, transform=make_pose(rotation, center))
 
 
 def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
     """The GLB bytes of a recomposition's layout and placed models, y-up as glTF 2.0 requires
-    (the scene is built in the room's z-up frame and turned by :data:`Z_UP_TO_Y_UP`).
+    (the scene is built in the room's z-up frame under a root node that :data:`Z_UP_TO_Y_UP` turns),
+    one material per category.
 
     A model missing from the catalog (or no catalog) is drawn as its fitted box, so every object
     of the recomposition is in the scene.
@@ -113,23 +151,23 @@ def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
     import trimesh
 
     scene = trimesh.Scene()
+    scene.graph.update(frame_from=scene.graph.base_frame, frame_to=ROOT_NODE, matrix=Z_UP_TO_Y_UP)
     layout = recomposition.layout
     if len(layout.floor) >= 3:
         floor = trimesh.creation.extrude_polygon(shapely.Polygon(np.asarray(layout.floor)), FLOOR_THICKNESS_M)
         floor.apply_translation([0.0, 0.0, layout.floor_z - FLOOR_THICKNESS_M])
-        floor.visual.face_colors = np.array([210, 200, 185, 255], dtype=np.uint8)
-        scene.add_geometry(floor, node_name="floor", geom_name="floor")
+        scene.add_geometry(_painted(floor, "floor", FLOOR_COLOUR), node_name="floor", geom_name="floor",
+                           parent_node_name=ROOT_NODE)
     for index, wall in enumerate(layout.walls):
         along = np.asarray(wall.p1) - np.asarray(wall.p0)
         if np.linalg.norm(along) < 1e-6:
             continue
         middle = (np.asarray(wall.p0) + np.asarray(wall.p1)) / 2
         mesh = _box_mesh(np.array([middle[0], middle[1], layout.floor_z + wall.height / 2]), along,
-                         np.array([np.linalg.norm(along), WALL_THICKNESS_M, wall.height]),
-                         np.array([235, 235, 235, 255], dtype=np.uint8))
-        scene.add_geometry(mesh, node_name=f"wall_{index}", geom_name=f"wall_{index}")
+                         np.array([np.linalg.norm(along), WALL_THICKNESS_M, wall.height]))
+        scene.add_geometry(_painted(mesh, "wall", WALL_COLOUR), node_name=f"wall_{index}", geom_name=f"wall_{index}",
+                           parent_node_name=ROOT_NODE)
     for placed in recomposition.objects:
-        colour = category_colour(placed.category)
         try:
             mesh = catalog.mesh(placed.cad_id) if catalog is not None else None
         except KeyError:
@@ -140,9 +178,8 @@ def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
         else:
             mesh.vertices = (np.asarray(mesh.vertices) * placed.scale) @ quat_to_matrix(placed.rotation).T \
                 + placed.translation
-        mesh.visual.face_colors = colour
-        scene.add_geometry(mesh, node_name=f"object_{placed.id}", geom_name=f"object_{placed.id}")
-    scene.apply_transform(Z_UP_TO_Y_UP)
+        scene.add_geometry(_painted(mesh, placed.category, category_colour(placed.category)),
+                           node_name=f"object_{placed.id}", geom_name=f"object_{placed.id}", parent_node_name=ROOT_NODE)
     return scene.export(file_type="glb")
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 
 import numpy as np
 import pytest
@@ -16,12 +17,14 @@ from common.obb import OBB
 from services.recorder.exports import (
     FLOOR_THICKNESS_M,
     WALL_THICKNESS_M,
+    Z_UP_TO_Y_UP,
     category_colour,
     iteration_json,
     recomposition_file,
     recomposition_from_json,
     recomposition_json,
     scene_glb,
+    srgb_to_linear,
 )
 from services.recorder.topdown import topdown_png
 
@@ -71,7 +74,7 @@ def test_glb_loads_back_with_every_object(tiny_catalog):
     chair = scene.geometry[scene.graph["object_3"][1]]
     chair_world = trimesh.transform_points(chair.vertices, scene.graph["object_3"][0])
     assert np.allclose(chair_world.mean(axis=0)[[0, 2]], [1.0, -1.0], atol=0.15)  # glTF's (x, -z) is the room's (x, y)
-    assert np.allclose(chair.visual.face_colors[0], category_colour("chair"))
+    assert chair.visual.material.name == "chair"
     table = scene.geometry[scene.graph["object_9"][1]]
     expected = np.array(tiny_catalog.get(recomposition.objects[1].cad_id).extents) * [1.2, 1.0, 1.0]
     assert np.allclose(table.extents, expected, atol=1e-3)
@@ -93,6 +96,50 @@ def test_glb_is_y_up_with_the_floor_level_and_the_walls_standing_along_y(tiny_ca
     table = scene.geometry[scene.graph["object_9"][1]]
     table_world = trimesh.transform_points(table.vertices, scene.graph["object_9"][0])
     assert table_world[:, 1].min() == pytest.approx(0.0, abs=0.02)  # stands on the floor, not beside it
+
+
+def _gltf_json(glb: bytes) -> dict:
+    """The JSON chunk of a GLB (glTF 2.0 §4.4: a 12-byte header, then the chunk's length and type)."""
+    length, kind = struct.unpack("<I4s", glb[12:20])
+    assert glb[:4] == b"glTF" and kind == b"JSON"
+    return json.loads(glb[20:20 + length])
+
+
+def test_glb_has_one_root_turning_the_room_y_up_and_one_material_per_category(tiny_catalog):
+    recomposition = _recomposition(tiny_catalog)
+    recomposition.objects.append(PlacedObject(id=12, category="chair", cad_id="not_in_catalog",
+                                              translation=np.array([0.5, 2.5, 0.4]),
+                                              obb=OBB.from_yaw([0.5, 2.5, 0.4], 0.0, [0.4, 0.4, 0.8])))
+    gltf = _gltf_json(scene_glb(recomposition, tiny_catalog))
+    nodes = gltf["nodes"]
+    (root,) = gltf["scenes"][gltf["scene"]]["nodes"]
+    assert nodes[root]["name"] == "room"
+    assert np.allclose(np.reshape(nodes[root]["matrix"], (4, 4)).T, Z_UP_TO_Y_UP)  # glTF matrices are column-major
+    children = {nodes[i]["name"]: nodes[i] for i in nodes[root]["children"]}
+    assert set(children) == {"floor", "wall_0", "wall_1", "wall_2", "wall_3", "object_3", "object_9", "object_11",
+                             "object_12"}
+    assert not any({"matrix", "rotation", "translation", "scale"} & set(node) for node in children.values())
+    materials = gltf["materials"]
+    assert sorted(m["name"] for m in materials) == ["chair", "floor", "lamp", "table", "wall"]
+
+    def material_of(name):
+        (primitive,) = gltf["meshes"][children[name]["mesh"]]["primitives"]
+        assert "COLOR_0" not in primitive["attributes"]  # the material alone colours it
+        return materials[primitive["material"]]
+
+    assert material_of("object_3") is material_of("object_12")  # the two chairs share the chair's material
+    for name, category in [("object_3", "chair"), ("object_9", "table"), ("object_11", "lamp")]:
+        pbr = material_of(name)["pbrMetallicRoughness"]
+        assert material_of(name)["name"] == category and pbr["metallicFactor"] == 0.0
+        assert np.allclose(pbr["baseColorFactor"], srgb_to_linear(category_colour(category)), atol=1 / 255)
+
+
+def test_srgb_to_linear_matches_the_standard():
+    assert np.allclose(srgb_to_linear(np.array([0, 255, 10, 128], dtype=np.uint8)),
+                       [0.0, 1.0, 10 / 255 / 12.92, 128 / 255])
+    assert srgb_to_linear(np.array([188, 188, 188, 255]))[0] == pytest.approx(0.5, abs=0.003)  # sRGB 188 is half light
+    with pytest.raises(ValueError, match=r"\(4,\)"):
+        srgb_to_linear(np.array([1, 2, 3]))
 
 
 def test_topdown_is_a_png(tiny_catalog):
