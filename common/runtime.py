@@ -167,6 +167,16 @@ class Service:
         self._routes[key] = _Route("latest", topic, None, latest, any_scan=True)
         self._require_bus().serve(key, key, capacity=8)
 
+    def ask_raw(self, topic: str, handler: Callable[[str, bytes], Any], *, timeout_s: float) -> None:
+        """Query this robot's ``topic`` (a :meth:`serve_latest` queryable) without waiting; each
+        answer is handed undecoded to ``handler(key, payload)`` in the service loop, as
+        :meth:`subscribe_raw` hands a sample. For a message whose loss would stall this service
+        (the scan's end): call it on a period until the message has come either way."""
+        key = keys.topic(self.robot, topic)
+        route = f"ask:{key}"  # a route of its own: answers are told apart from subscriptions
+        self._routes[route] = _Route("raw", topic, None, handler, any_scan=True)
+        self._require_bus().ask(key, route, timeout_s=timeout_s)
+
     def publisher(self, topic: str, *, large: bool = False) -> Publisher:
         """A publisher on this robot's ``topic``; a control topic (keys.CONTROL_TOPICS) is published
         reliably and ahead of frames."""

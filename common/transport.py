@@ -136,6 +136,17 @@ class Inbox:
             except queue.Full:
                 continue
 
+    def offer(self, delivery: Delivery) -> bool:
+        """Queue ``delivery`` if there is room now, without waiting (for Zenoh's own threads,
+        which must not block); whether it was queued."""
+        if self.closed.is_set():
+            return False
+        try:
+            self._queue.put_nowait(delivery)
+        except queue.Full:
+            return False
+        return True
+
     def get(self, timeout: float | None) -> Delivery | None:
         """The next delivery, or None after ``timeout`` seconds."""
         try:
@@ -239,6 +250,19 @@ class Bus:
         start_pump(queryable.handler, self.inbox, route,
                    lambda q: Delivery(route, q.payload.to_bytes() if q.payload is not None else b"",
                                       time.monotonic(), q, key=str(q.key_expr), budget_s=rpc_budget(q)))
+
+    def ask(self, key: str, route: Any, *, timeout_s: float) -> None:
+        """Query ``key`` without waiting for the answer: each reply that is not an error lands in
+        the inbox tagged with ``route``, as a sample published on ``key`` would. For catching up on
+        what a queryable holds (a :meth:`common.runtime.Service.serve_latest`) from a loop that must
+        not block; a reply that finds the inbox full is dropped, so the caller asks again later."""
+
+        def deliver(reply: zenoh.Reply) -> None:  # on Zenoh's thread: no blocking
+            if reply.ok is not None:
+                self.inbox.offer(Delivery(route, reply.ok.payload.to_bytes(), time.monotonic(),
+                                          key=str(reply.ok.key_expr)))
+
+        self.session.get(key, deliver, timeout=timeout_s)
 
     def answer(self, key: str, payload: bytes) -> None:
         """Answer every query on ``key`` with ``payload``, on Zenoh's thread (a constant answer)."""

@@ -24,6 +24,8 @@ from common.transport import Bus, open_session
 
 ROUTES = {keys.NAV_GOAL: NavGoal, keys.VIEW: ViewDone, keys.RECOMPOSITION: Recomposition,
           keys.SCAN_DONE: ScanDone, keys.LOCALISATION: LocalisationCorrection}
+SCAN_END_ANSWER = "ask:" + keys.SCAN_DONE
+"""The inbox route of the planner's answers to the monitor's queries for the scan's end."""
 
 
 @dataclass
@@ -37,6 +39,10 @@ class ScanProgress:
     objects: int = 0
     """Objects in the latest recomposition."""
     done: ScanDone | None = None
+    scan_end_by_query: bool = False
+    """Whether the scan's end came as an answer to the monitor's query (its message was lost)."""
+    restarts: dict[str, int] = field(default_factory=dict)
+    """Service restarts during the scan, by service label (the launcher's count)."""
     latest_recomposition: int = -1
     """Iteration of the latest recomposition seen."""
     peak_pss_bytes: int = 0
@@ -98,11 +104,17 @@ class ScanMonitor:
     """Subscribes to one robot's loop topics and samples the services' memory."""
 
     def __init__(self, endpoint: str, robot: str, scan: str, pids: dict[str, int] | None = None,
-                 sample_period_s: float = 0.5):
+                 sample_period_s: float = 0.5, scan_end_query_period_s: float = 3.0):
+        """``scan_end_query_period_s``: while the scan runs, the planner is asked for the scan's end
+        this often (it serves its ScanDone once sent), so a lost ScanDone cannot leave the runner
+        waiting for ever."""
         self.progress = ScanProgress()
         self._bus = Bus(open_session(TransportConfig(connect=[endpoint])), robot, scan)
         for topic in ROUTES:
             self._bus.subscribe(keys.topic(robot, topic), topic, capacity=64)
+        self._scan_done_key = keys.topic(robot, keys.SCAN_DONE)
+        self._query_period_s = scan_end_query_period_s
+        self._next_query = time.monotonic() + scan_end_query_period_s
         self._scan = scan
         self._pids = dict(pids or {})
         self._period = sample_period_s
@@ -127,7 +139,11 @@ class ScanMonitor:
             self.progress.peak_pss_bytes = max(self.progress.peak_pss_bytes, total)
 
     def poll(self, timeout_s: float = 0.2) -> bool:
-        """Handle one message if any arrives within ``timeout_s``; True once the scan is done."""
+        """Handle one message if any arrives within ``timeout_s`` (asking for the scan's end when
+        it is time to); True once the scan is done."""
+        if self.progress.done is None and time.monotonic() >= self._next_query:
+            self._next_query = time.monotonic() + self._query_period_s
+            self._bus.ask(self._scan_done_key, SCAN_END_ANSWER, timeout_s=min(2.0, self._query_period_s))
         self._handle(timeout_s)
         return self.progress.done is not None
 
@@ -142,12 +158,15 @@ class ScanMonitor:
         delivery = self._bus.inbox.get(timeout=timeout_s)
         if delivery is None:
             return False
+        answer = delivery.route == SCAN_END_ANSWER
         try:
-            msg = decode(delivery.payload, ROUTES[delivery.route])
+            msg = decode(delivery.payload, ScanDone if answer else ROUTES[delivery.route])
         except MessageError:
             return True
-        if msg.header.scan == self._scan:
-            self.progress.record(msg)
+        if msg.header.scan != self._scan or (answer and self.progress.done is not None):
+            return True
+        self.progress.scan_end_by_query |= answer
+        self.progress.record(msg)
         return True
 
     def close(self) -> None:

@@ -180,6 +180,7 @@ def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: f
     return {**scanning, "SC": progress.peak_pss_bytes / 1e9, **metrics.figures, **trajectory, "wall_s": wall_s,
             "views": len(progress.views), "compute_s": progress.compute_s, "motion_s": progress.motion_s,
             "done_reason": progress.done.reason if progress.done else "",
+            "restarts": dict(progress.restarts), "scan_end_by_query": progress.scan_end_by_query,
             "trajectory": [[v.pose.x, v.pose.y, v.pose.yaw] for v in progress.views],
             "peak_rss_mb": {k: v / 2**20 for k, v in sorted(progress.peak_rss_bytes.items())}}
 
@@ -225,6 +226,7 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
         if on_progress:
             on_progress(monitor.progress)
         _wait_for_outputs(out, since, stack)
+        monitor.progress.restarts = dict(stack.restarts)
     finally:
         for monitor in monitors:
             monitor.close()

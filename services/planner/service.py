@@ -9,7 +9,9 @@ NavStatus "failed" marks a target to avoid; a goal no NavStatus answers is sent
 again after ``goal_resend_s``, and a view whose SceneState does not come within
 ``state_watchdog_s`` is taken from fusion's latest state, or taken again. A heartbeat goes out
 every ``heartbeat_period_s`` from a thread of its own (capture stops a moving base when it falls
-silent), and an operator's ``recompose scan stop`` ends the scan (ScanDone). The algorithms live
+silent), and an operator's ``recompose scan stop`` ends the scan (ScanDone). Once sent, the
+ScanDone is also served on its own key (a queryable on ``scan/done``), so the recorder and the
+runner, which query it while they wait, cannot miss the scan's end. The algorithms live
 in :mod:`services.planner.loop` and the modules it uses.
 """
 from __future__ import annotations
@@ -27,7 +29,7 @@ from common.catalog import Catalog
 from common.codec import MessageError, decode
 from common.config import service_config
 from common.logs import event
-from common.messages import NavGoal, NavStatus, OperatorCommand, SceneState
+from common.messages import NavGoal, NavStatus, OperatorCommand, ScanDone, SceneState
 from common.runtime import Service
 from common.transport import alive_now
 from services.planner.loop import LoopStep, ScanLoop, ScanLoopConfig, describe
@@ -95,6 +97,10 @@ class PlannerService(Service):
         self.recompositions = self.publisher(keys.RECOMPOSITION, large=True)
         self.interests = self.publisher(keys.INTEREST, large=True)
         self.scan_done = self.publisher(keys.SCAN_DONE)
+        self.done_sent: ScanDone | None = None
+        """The scan's end once published, also served on its topic: a recorder or runner that
+        missed the message asks for it (a router restart, a subscriber reconnecting)."""
+        self.serve_latest(keys.SCAN_DONE, lambda: self.done_sent)
         self.subscribe(keys.FUSION_STATE, SceneState, self.on_state, capacity=4)
         self.subscribe(keys.NAV_STATUS, NavStatus, self.on_status, capacity=64)
         self.subscribe(keys.OPERATOR_COMMAND, OperatorCommand, self.on_operator, capacity=8, any_scan=True)
@@ -177,8 +183,13 @@ class PlannerService(Service):
             return
         self.unanswered = None
         self.started_scan = True
-        self.scan_done.put(done)
+        self.end_scan(done)
         event(self.log, logging.WARNING, "scan done", done=done.reason, views=done.iterations)
+
+    def end_scan(self, done: ScanDone) -> None:
+        """Publish the scan's end and serve it from now on."""
+        self.scan_done.put(done)
+        self.done_sent = done
 
     def resend_unanswered_goal(self) -> None:
         if self.unanswered is None or time.monotonic() - self.unanswered[1] < self.config.goal_resend_s:
@@ -224,7 +235,7 @@ class PlannerService(Service):
         if step.goal is not None:
             self.send_goal(step.goal)
         if step.done is not None:
-            self.scan_done.put(step.done)
+            self.end_scan(step.done)
         self.counters["expert_failures"] += len(step.failures)
         self.counters["loop_own_ms_total"] += int(round(step.own_s * 1e3))
         event(self.log, logging.WARNING if step.failures else logging.INFO,

@@ -145,10 +145,12 @@ def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
     one material per category.
 
     A model missing from the catalog (or no catalog) is drawn as its fitted box, so every object
-    of the recomposition is in the scene.
+    of the recomposition is in the scene. A scan that ended before its first recomposition gets a
+    valid GLB holding the root node alone.
     """
     import shapely
     import trimesh
+    from trimesh.exchange.gltf import export_glb
 
     scene = trimesh.Scene()
     scene.graph.update(frame_from=scene.graph.base_frame, frame_to=ROOT_NODE, matrix=Z_UP_TO_Y_UP)
@@ -180,7 +182,7 @@ def scene_glb(recomposition: Recomposition, catalog: Catalog | None) -> bytes:
                 + placed.translation
         scene.add_geometry(_painted(mesh, placed.category, category_colour(placed.category)),
                            node_name=f"object_{placed.id}", geom_name=f"object_{placed.id}", parent_node_name=ROOT_NODE)
-    return scene.export(file_type="glb")
+    return export_glb(scene)  # what scene.export(file_type="glb") runs, minus its refusal of an empty scene
 
 
 def recomposition_file(recomposition: Recomposition) -> bytes:

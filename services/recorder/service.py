@@ -13,7 +13,9 @@ scene's, are names, not contents).
 Every Recomposition is kept — in memory and as a line of ``recompositions.jsonl`` — for
 accuracy-versus-views curves. On ScanDone it closes the MCAP and writes ``scene.glb``,
 ``topdown.png`` and, last, ``recomposition.json`` into ``out_dir`` (each atomically: a file that
-exists is complete), then records nothing more. A recorder restarted mid-scan keeps the lines of
+exists is complete), then records nothing more. The ScanDone message may be lost (a router
+restart, a reconnect), so the recorder also asks the planner for it every
+``scan_end_query_period_s`` until it has it, and handles an answer like the message. A recorder restarted mid-scan keeps the lines of
 this scan already in ``recompositions.jsonl`` and moves the earlier MCAP aside.
 """
 
@@ -59,6 +61,11 @@ class RecorderConfig:
     """CAD catalog root for scene.glb's models ("" = the default cache dir; boxes when absent)."""
     flush_period_s: float = 1.0
     """The MCAP is flushed to disk this often, seconds (what a crash can lose)."""
+    scan_end_query_period_s: float = 5.0
+    """While the scan runs, the planner is asked for the scan's end this often, seconds: a ScanDone
+    lost on the way (a router restart, a reconnect) ends the recording all the same."""
+    scan_end_query_timeout_s: float = 2.0
+    """How long one such query waits for the planner's answer, seconds (it does not block the loop)."""
     foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
     """The Foxglove channels written beside the raw ones (docs/recordings.md)."""
 
@@ -125,6 +132,7 @@ class RecorderService(Service):
                          ViewDone: self.views.append, ScanDone: self.on_done}
         self.subscribe_raw(keys.topic(self.robot, "**"), self.on_raw, capacity=256)
         self.every(self.config.flush_period_s, self.recording.flush)
+        self.every(self.config.scan_end_query_period_s, self.ask_for_scan_end)
         event(self.log, logging.INFO, "recording", path=str(self.out / RECORDING))
 
     def on_raw(self, key: str, payload: bytes) -> None:
@@ -146,6 +154,19 @@ class RecorderService(Service):
         handler = self.handlers.get(type(msg))
         if handler is not None:
             handler(msg)
+
+    def ask_for_scan_end(self) -> None:
+        """Ask the planner for the scan's end (it serves its ScanDone once sent); an answer is
+        recorded and handled as the published message would be, and is counted."""
+        if not self.finished:
+            self.ask_raw(keys.SCAN_DONE, self.on_scan_end_answer, timeout_s=self.config.scan_end_query_timeout_s)
+
+    def on_scan_end_answer(self, key: str, payload: bytes) -> None:
+        finished_before = self.finished
+        self.on_raw(key, payload)
+        if self.finished and not finished_before:
+            self.counters["scan_end_queried"] += 1
+            event(self.log, logging.WARNING, "the scan's end came by query (its message was lost)")
 
     def draw(self, msg: Message, log_time_ns: int) -> None:
         """Write the Foxglove channels of ``msg`` at the raw message's log time; a message they cannot

@@ -58,7 +58,8 @@ def test_only_experts_serve_rpc_and_hold_worker_tokens():
 
 def test_the_recorder_only_reads():
     recorder = acl.TRAFFIC["recorder"]
-    assert recorder.publishes == ("recompose/health/recorder/*",) and not recorder.queries
+    assert recorder.publishes == ("recompose/health/recorder/*",)
+    assert recorder.queries == ("recompose/*/scan/done",)  # the scan's end, in case its message was lost
     assert recorder.serves == ("recompose/schema/recorder/*",)  # its schema versions, nothing else
 
 
@@ -249,6 +250,11 @@ MATRIX = [
     ("subscribe", "viewer", "planner", "recompose/{r}/recomposition", ALLOW),
     ("put", "viewer", "capture", "recompose/{r}/nav/goal", DENY),
     ("put", "viewer", "capture", "recompose/{r}/operator/command", DENY),
+    ("serve", "planner", "recorder", "recompose/{r}/scan/done", ALLOW),
+    ("query", "recorder", "planner", "recompose/{r}/scan/done", ALLOW),
+    ("serve", "capture", "recorder", "recompose/{r}/scan/done", DENY),
+    ("query", "recorder", "fusion", "recompose/{r}/fusion/state", DENY),
+    ("query", "viewer", "planner", "recompose/{r}/scan/done", DENY),
 ]
 
 

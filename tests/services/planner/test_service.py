@@ -166,3 +166,33 @@ def test_no_scan_starts_while_a_peer_speaks_another_schema(tiny_catalog, tmp_pat
         finally:
             bus.close()
             peer.close()
+
+
+def test_a_recorder_and_a_runner_that_missed_scan_done_end_by_asking_the_planner(tiny_catalog, tmp_path):
+    """The planner serves its ScanDone once sent: a recorder and a runner's monitor that were not
+    listening when it was published (both start after it) still end the scan, by query."""
+    from services.app.monitor import ScanMonitor
+    from services.recorder.recording import recorded_messages
+    from services.recorder.service import RecorderService
+
+    env = _env(tiny_catalog, tmp_path)
+    out = tmp_path / "recording"
+    with Stack(_deployment(tiny_catalog.root), _specs(0.0, {}), restart=False, extra_env=env) as stack:
+        seen = _watch(stack, tmp_path / "go")
+        (published,) = seen[keys.SCAN_DONE]  # published and gone: nobody below heard it
+        recorder = RecorderService(DeploymentConfig(robot="r1", scan="s1", services={"recorder": {
+            "out_dir": str(out), "catalog": str(tiny_catalog.root), "scan_end_query_period_s": 0.3}}))
+        recorder.start(Bus(open_session(TransportConfig(connect=[stack.router.endpoint])), "r1", "s1"))
+        monitor = ScanMonitor(stack.router.endpoint, "r1", "s1", scan_end_query_period_s=0.3)
+        try:
+            deadline = time.monotonic() + 20
+            while not (recorder.finished and monitor.poll(0.05)) and time.monotonic() < deadline:
+                recorder.step(0.05)
+        finally:
+            monitor.close()
+            recorder.close()
+    assert recorder.counters["scan_end_queried"] == 1
+    assert monitor.progress.scan_end_by_query and monitor.progress.done.reason == published.reason
+    assert (out / "recomposition.json").exists() and (out / "scene.glb").exists()
+    (recorded,) = [m for m in recorded_messages(out / "recording.mcap") if m.topic == "recompose/r1/scan/done"]
+    assert decode(recorded.payload, ScanDone).iterations == published.iterations

@@ -16,6 +16,7 @@ from common.messages import NavGoal, PlacedObject, Recomposition, RobotPose, Vie
 from common.obb import OBB
 from services.recorder.exports import (
     FLOOR_THICKNESS_M,
+    ROOT_NODE,
     WALL_THICKNESS_M,
     Z_UP_TO_Y_UP,
     category_colour,
@@ -132,6 +133,11 @@ def test_glb_has_one_root_turning_the_room_y_up_and_one_material_per_category(ti
         pbr = material_of(name)["pbrMetallicRoughness"]
         assert material_of(name)["name"] == category and pbr["metallicFactor"] == 0.0
         assert np.allclose(pbr["baseColorFactor"], srgb_to_linear(category_colour(category)), atol=1 / 255)
+
+
+def test_a_scan_with_no_recomposition_still_gets_a_valid_glb():
+    scene = trimesh.load(io.BytesIO(scene_glb(Recomposition(), None)), file_type="glb")
+    assert len(scene.geometry) == 0 and ROOT_NODE in scene.graph.nodes
 
 
 def test_srgb_to_linear_matches_the_standard():
