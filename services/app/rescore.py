@@ -13,8 +13,6 @@ import json
 import logging
 from pathlib import Path
 
-from mcap.reader import make_reader
-
 from common import keys
 from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
@@ -23,17 +21,18 @@ from common.rpc import WorkerPool
 from common.scene_spec import SceneSpec
 from common.transport import open_session
 from services.app.launcher import ServiceSpec, Stack
+from services.recorder.recording import recorded_messages
 
 log = logging.getLogger(__name__)
 
 
 def final_scene_state(recording: Path) -> SceneState:
-    """The last SceneState recorded in an MCAP file (ValueError if there is none)."""
+    """The last SceneState of a scan's recording (its first segment; the later segments a restarted
+    recorder wrote are read too), ValueError if there is none."""
     last = None
-    with open(recording, "rb") as stream:
-        for _schema, channel, message in make_reader(stream).iter_messages():
-            if channel.topic.endswith("/" + keys.FUSION_STATE):
-                last = message.data
+    for message in recorded_messages(recording):
+        if message.topic.endswith("/" + keys.FUSION_STATE):
+            last = message.payload
     if last is None:
         raise ValueError(f"{recording} holds no {keys.FUSION_STATE} message")
     return decode(last, SceneState)

@@ -13,6 +13,11 @@ Chunks are flushed to disk at least every ``flush_period_s`` by the service, so 
 most the last second; a file cut short that way has no summary but its complete chunks still
 read with a non-seeking reader — :func:`recorded_messages` reads both kinds (e.g. to replay the
 SceneStates of a scan through other presets) and stops at the first record the file cuts short.
+
+A recording is one or more *segments*: a recorder restarted mid-scan leaves the file it was
+writing as it is and writes the next segment, ``recording.1.mcap`` after ``recording.mcap``, then
+``recording.2.mcap``… (:func:`segment_paths`; each is a whole MCAP file that Foxglove opens on its
+own). Readers take the first segment (or the directory holding it) and read every segment in order.
 """
 
 from __future__ import annotations
@@ -26,8 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader
+from mcap.records import Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from common.codec import HEADER_KEYS, Message
@@ -42,6 +49,48 @@ PROTOBUF = "protobuf"
 """Schema and message encoding of the Foxglove channels."""
 SCAN_METADATA = "recompose"
 """Name of the metadata record of a recording's scan identity (robot, scan, version: services.recorder.service)."""
+FIRST_SEGMENT = "recording.mcap"
+"""The file name of a recording's first segment in a scan's output directory."""
+
+
+def first_segment(recording: Path) -> Path:
+    """The first segment of ``recording``: the path itself, or ``recording.mcap`` in a directory."""
+    recording = Path(recording)
+    return recording / FIRST_SEGMENT if recording.is_dir() else recording
+
+
+def segment_path(first: Path, index: int) -> Path:
+    """Segment ``index`` of the recording whose first segment is ``first`` (0: ``first`` itself;
+    ``recording.mcap`` -> ``recording.<index>.mcap``)."""
+    if index < 0:
+        raise ValueError(f"segment index: expected >= 0, got {index}")
+    return first if index == 0 else first.with_name(f"{first.stem}.{index}{first.suffix}")
+
+
+def segment_paths(recording: Path) -> list[Path]:
+    """The segments of ``recording`` (its first segment, or the directory holding ``recording.mcap``)
+    that exist, in order: the first, then ``.1``, ``.2``… as far as they run unbroken; [] when the
+    first does not exist."""
+    first = first_segment(recording)
+    paths: list[Path] = []
+    while segment_path(first, len(paths)).is_file():
+        paths.append(segment_path(first, len(paths)))
+    return paths
+
+
+def recording_identity(path: Path) -> dict[str, str]:
+    """The ``recompose`` metadata record of one segment (robot, scan, ...), read from its first
+    records only (the recorder writes it first); {} for a missing, foreign or damaged file."""
+    try:
+        with open(path, "rb") as stream:
+            for index, record in enumerate(StreamReader(_WholeReads(stream), skip_magic=False).records):
+                if isinstance(record, Metadata) and record.name == SCAN_METADATA:
+                    return dict(record.metadata)
+                if index > 16:  # past the header, schemas and the first chunk: none was written
+                    return {}
+    except (OSError, EndOfFile, McapError):
+        return {}
+    return {}
 
 
 def schema_text(msg_type: type[Message]) -> bytes:
@@ -194,9 +243,18 @@ class _WholeReads:
         return data
 
 
-def recorded_messages(path: Path) -> Iterator[RecordedMessage]:
-    """Every raw (msgpack) message of an MCAP recording in file order, also from a file cut short by a
-    crash (every message of its complete chunks); the Foxglove channels are left out."""
+def recorded_messages(recording: Path) -> Iterator[RecordedMessage]:
+    """Every raw (msgpack) message of a recording — its first segment, or the directory holding it —
+    segment after segment (:func:`segment_paths`), each in file order, also from a segment cut short
+    by a crash (every message of its complete chunks); the Foxglove channels are left out."""
+    first = first_segment(recording)
+    if not first.is_file():
+        raise FileNotFoundError(f"{first}: no such recording")
+    for path in segment_paths(first):
+        yield from _segment_messages(path)
+
+
+def _segment_messages(path: Path) -> Iterator[RecordedMessage]:
     with open(path, "rb") as stream:
         reader = NonSeekingReader(_WholeReads(stream))
         try:

@@ -1,8 +1,8 @@
 """Re-publishing a recorded scan onto Zenoh (``recompose replay``, docs/recordings.md).
 
-A scan's ``recording.mcap`` holds every message as it travelled (services.recorder.recording).
-:func:`replay` puts each raw payload back on the key it was recorded from, byte for byte, in file
-order, at the pace it was recorded (the gaps between log times, divided by ``speed``), so any
+A scan's ``recording.mcap`` holds every message as it travelled (services.recorder.recording), with
+the segments a restarted recorder wrote after it. :func:`replay` puts each raw payload back on the
+key it was recorded from, byte for byte, in file order segment after segment, at the pace it was recorded (the gaps between log times, divided by ``speed``), so any
 subscriber — a viewer, the monitor, a service under test — sees the scan again. The Foxglove
 channels are not re-published (they are no wire messages). A file cut short by a crash replays
 its complete chunks; a damaged one replays up to the damage and then raises :class:`ReplayError`.
@@ -24,7 +24,14 @@ import zenoh
 from mcap.reader import make_reader
 
 from common import keys
-from services.recorder.recording import ENCODING, SCAN_METADATA, RecordedMessage, recorded_messages
+from services.recorder.recording import (
+    ENCODING,
+    SCAN_METADATA,
+    RecordedMessage,
+    recorded_messages,
+    recording_identity,
+    segment_paths,
+)
 
 MAGIC = b"\x89MCAP0\r\n"
 """The first and last 8 bytes of an MCAP file (the last only when it was closed)."""
@@ -43,15 +50,28 @@ class RecordingInfo:
     messages: int | None
     """Raw messages it holds (from its summary); None when cut short (no summary)."""
     identity: dict[str, str] = field(default_factory=dict)
-    """Its ``recompose`` metadata record (robot, scan, version, ...); {} when cut short or absent."""
+    """Its ``recompose`` metadata record (robot, scan, version, ...); {} when absent."""
+    segments: int = 1
+    """The files it spans (a recorder restarted mid-scan writes the next segment)."""
 
 
 def recording_info(path: Path) -> RecordingInfo:
-    """The summary of recording ``path``: complete or cut short, raw message count, identity.
+    """The summary of the recording whose first segment is ``path``, over all its segments: complete
+    (every segment closed properly) or cut short, raw message count (None when a segment has no
+    summary), and the first segment's identity.
 
-    Raises :class:`ReplayError` when ``path`` is no MCAP file or its summary is damaged.
+    Raises :class:`ReplayError` when a segment is no MCAP file or its summary is damaged.
     """
     path = Path(path)
+    infos = [_segment_info(segment) for segment in segment_paths(path) or [path]]
+    counts = [info.messages for info in infos]
+    return RecordingInfo(complete=all(info.complete for info in infos),
+                         messages=None if None in counts else sum(counts),
+                         identity=infos[0].identity or recording_identity(path), segments=len(infos))
+
+
+def _segment_info(path: Path) -> RecordingInfo:
+    """:func:`recording_info` of one segment."""
     try:
         with open(path, "rb") as stream:
             head = stream.read(len(MAGIC))

@@ -1,7 +1,8 @@
 """The recorder service: records its robot's topics and writes the scan's outputs (docs/architecture.md).
 
 Everything published under ``recompose/<robot>/`` for this scan goes into ``recording.mcap``
-(one channel per topic, msgpack payloads, one schema per message type; flushed every second),
+(a recorder restarted mid-scan writes the next segment, ``recording.1.mcap``…: see
+services.recorder.recording; one channel per topic, msgpack payloads, one schema per message type; flushed every second),
 and beside those raw channels what Foxglove shows of them (services.recorder.foxglove: images,
 clouds, grid, scene, transforms under ``/foxglove/<robot>/``). The file opens with the scan's
 identity as a ``recompose`` metadata record and the deployment config this process read as an
@@ -16,7 +17,7 @@ accuracy-versus-views curves. On ScanDone it closes the MCAP and writes ``scene.
 exists is complete), then records nothing more. The ScanDone message may be lost (a router
 restart, a reconnect), so the recorder also asks the planner for it every
 ``scan_end_query_period_s`` until it has it, and handles an answer like the message. A recorder restarted mid-scan keeps the lines of
-this scan already in ``recompositions.jsonl`` and moves the earlier MCAP aside.
+this scan already in ``recompositions.jsonl`` and the segments already written, and records the next.
 """
 
 from __future__ import annotations
@@ -44,10 +45,16 @@ from services.recorder.exports import (
     scene_glb,
 )
 from services.recorder.foxglove import FoxgloveConfig, foxglove_messages
-from services.recorder.recording import SCAN_METADATA, McapRecording
+from services.recorder.recording import (
+    FIRST_SEGMENT,
+    SCAN_METADATA,
+    McapRecording,
+    recording_identity,
+    segment_path,
+    segment_paths,
+)
 from services.recorder.topdown import topdown_png
 
-RECORDING = "recording.mcap"
 ITERATIONS = "recompositions.jsonl"
 
 
@@ -114,12 +121,8 @@ class RecorderService(Service):
             self.catalog = None
             event(self.log, logging.WARNING, "no catalog: scene.glb will show boxes", error=str(exc))
         self.iterations = earlier_iterations(self.out / ITERATIONS, self.scan)
-        if self.iterations and (self.out / RECORDING).exists():
-            aside = self.out / f"recording.{len(list(self.out.glob('recording.*.mcap')))}.mcap"
-            (self.out / RECORDING).rename(aside)
-            event(self.log, logging.WARNING, "resuming a scan; earlier recording moved", to=str(aside))
         self.iteration_file = open(self.out / ITERATIONS, "a" if self.iterations else "w")  # noqa: SIM115
-        self.recording = McapRecording(self.out / RECORDING)
+        self.recording = McapRecording(self.next_segment())
         self.recording.add_metadata(SCAN_METADATA, scan_identity(self.deployment))
         self.recording.add_attachment("deployment.json", "application/json",
                                       json.dumps(to_dict(self.deployment), indent=1, sort_keys=True).encode())
@@ -133,7 +136,23 @@ class RecorderService(Service):
         self.subscribe_raw(keys.topic(self.robot, "**"), self.on_raw, capacity=256)
         self.every(self.config.flush_period_s, self.recording.flush)
         self.every(self.config.scan_end_query_period_s, self.ask_for_scan_end)
-        event(self.log, logging.INFO, "recording", path=str(self.out / RECORDING))
+        event(self.log, logging.INFO, "recording", path=str(self.recording.path))
+
+    def next_segment(self) -> Path:
+        """Where to record: the next segment of this scan's recording when ``out_dir`` holds one
+        (a restarted recorder leaves what it wrote as it was), else ``recording.mcap``, with the
+        later segments of another scan's recording removed (readers would take them as this one's)."""
+        first = self.out / FIRST_SEGMENT
+        segments = segment_paths(first)
+        if segments and recording_identity(first).get("scan") == self.scan:
+            path = segment_path(first, len(segments))
+            event(self.log, logging.WARNING, "resuming a scan: recording its next segment", path=str(path),
+                  earlier_segments=len(segments))
+            return path
+        for stale in segments[1:]:
+            stale.unlink()
+            event(self.log, logging.INFO, "removed a segment of another scan's recording", path=str(stale))
+        return first
 
     def on_raw(self, key: str, payload: bytes) -> None:
         if self.finished:

@@ -59,6 +59,14 @@ def test_a_session_reads_back_exactly(tmp_path):
         assert back.depth_scale == 0.001 and back.timestamp_s == pytest.approx(frame.header.stamp)
 
 
+def test_a_session_in_segments_reads_every_frame_in_order(tmp_path):
+    """A recorder restarted mid-scan wrote recording.1.mcap after recording.mcap: one session."""
+    walk = _walk(5, 0.5)
+    written = _session(tmp_path / "recording.mcap", walk[:2]) + _session(tmp_path / "recording.1.mcap", walk[2:])
+    read = list(open_recording(tmp_path / "recording.mcap").frames())
+    assert [back.T_world_cam[0, 3] for back in read] == pytest.approx([f.T_odom_cam[0, 3] for f in written])
+
+
 def test_views_start_where_the_camera_moved_or_turned_enough(tmp_path):
     _session(tmp_path / "walk.mcap", _walk(10, 0.1))  # 0.0 .. 0.9 m along x
     camera = FileCamera(FileCameraConfig(recording=str(tmp_path / "walk.mcap"), view_translation_m=0.25))

@@ -24,7 +24,15 @@ from common.messages import (
 )
 from common.obb import OBB
 from services.recorder.foxglove import CHANNELS, FoxgloveConfig, foxglove_messages
-from services.recorder.recording import McapRecording, recorded_messages, schema_text
+from services.recorder.recording import (
+    SCAN_METADATA,
+    McapRecording,
+    recorded_messages,
+    recording_identity,
+    schema_text,
+    segment_path,
+    segment_paths,
+)
 
 
 def _stamped(msg, seq):
@@ -66,6 +74,35 @@ def test_a_flushed_recording_survives_a_crash(tmp_path):
     assert decode(messages[0].payload, NavGoal).iteration == 5
     recording.close()
     assert len(list(recorded_messages(path))) == 1
+
+
+def _segment(path, scan, iterations, *, close=True):
+    recording = McapRecording(path)
+    recording.add_metadata(SCAN_METADATA, {"robot": "r1", "scan": scan})
+    for iteration in iterations:
+        goal = _stamped(NavGoal(iteration=iteration), iteration)
+        recording.write("recompose/r1/nav/goal", goal, encode(goal))
+    recording.flush()
+    if close:
+        recording.close()
+    return recording
+
+
+def test_segments_are_read_in_order_from_the_first_or_its_directory(tmp_path):
+    first = tmp_path / "recording.mcap"
+    assert segment_path(first, 2) == tmp_path / "recording.2.mcap" and segment_paths(tmp_path) == []
+    crashed = _segment(first, "s1", [0, 1], close=False)  # a recorder killed mid-scan: no summary
+    _segment(segment_path(first, 1), "s1", [2, 3])
+    _segment(segment_path(first, 3), "s1", [9])  # after a gap: no segment of this recording
+    assert segment_paths(first) == [first, tmp_path / "recording.1.mcap"] == segment_paths(tmp_path)
+    for recording in (first, tmp_path):
+        assert [decode(m.payload, NavGoal).iteration for m in recorded_messages(recording)] == [0, 1, 2, 3]
+    assert [decode(m.payload, NavGoal).iteration for m in recorded_messages(segment_path(first, 1))] == [2, 3]
+    assert recording_identity(first) == {"robot": "r1", "scan": "s1"}, "read from a segment cut short too"
+    assert recording_identity(tmp_path / "nothing.mcap") == {}
+    crashed.close()
+    with pytest.raises(FileNotFoundError, match="no such recording"):
+        list(recorded_messages(tmp_path / "elsewhere"))
 
 
 def test_schema_lists_the_fields():

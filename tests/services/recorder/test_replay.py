@@ -103,6 +103,24 @@ def test_a_file_cut_short_replays_its_complete_prefix(tmp_path, client, publishe
     assert listener.wait_for(4) == raw[:4]
 
 
+def test_a_recording_in_two_segments_replays_both_in_order(tmp_path, client, publisher_session):
+    first = tmp_path / "recording.mcap"
+    recording, raw, sizes = _record(first)
+    recording.close()
+    whole = first.read_bytes()
+    first.write_bytes(whole[:sizes[0]])  # the recorder died after the first group, cut short
+    second, later, _ = _record(tmp_path / "recording.1.mcap", groups=2)  # its restart's segment
+    second.close()
+    info = recording_info(first)
+    assert (info.complete, info.messages, info.segments) == (False, None, 2)
+    assert info.identity == {"robot": "r1", "scan": "s1"}, "the identity of a segment cut short is read from its head"
+    listener = _Listener(client)
+    time.sleep(0.5)
+    expected = raw[:2] + later
+    assert replay(publisher_session, first, speed=math.inf) == len(expected) == 7
+    assert listener.wait_for(len(expected)) == expected
+
+
 def test_replay_keeps_the_recorded_pace(tmp_path, publisher_session):
     path = tmp_path / "recording.mcap"
     recording, _, _ = _record(path, groups=2, gap_s=0.05)

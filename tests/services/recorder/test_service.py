@@ -25,9 +25,10 @@ from common.messages import (
     ViewDone,
 )
 from common.obb import OBB
-from common.transport import Publisher, open_session
+from common.transport import Publisher, alive_now, open_session
 from services.app.launcher import ServiceSpec, Stack
-from services.recorder.recording import recorded_messages
+from services.recorder.recording import recorded_messages, segment_paths
+from services.recorder.replay import recording_info
 
 
 def _placed(catalog, object_id, x):
@@ -108,3 +109,48 @@ def test_recorder_records_and_exports(tiny_catalog, tmp_path, foxglove_channels)
     assert json.loads(attachments["deployment.json"].data)["services"]["recorder"]["flush_period_s"] == 0.2
     assert attachments["recomposition.json"].data == (out / "recomposition.json").read_bytes()
     assert attachments["topdown.png"].data == (out / "topdown.png").read_bytes()
+
+
+def _wait(condition, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def test_a_recorder_killed_mid_scan_writes_the_next_segment_and_readers_see_every_message_once(tiny_catalog,
+                                                                                               tmp_path):
+    out = tmp_path / "out"
+    deployment = DeploymentConfig(robot="r1", scan="s1", services={
+        "recorder": {"out_dir": str(out), "catalog": str(tiny_catalog.root), "flush_period_s": 0.2}})
+    first = out / "recording.mcap"
+
+    def goals_recorded() -> list[int]:
+        return [decode(m.payload, NavGoal).iteration for m in recorded_messages(first) if m.type_name == "NavGoal"]
+
+    with Stack(deployment, [ServiceSpec("recorder")], restart=True) as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        goals = Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1")
+        recompositions = Publisher(session, keys.topic("r1", keys.RECOMPOSITION), "r1", "s1", large=True)
+        done = Publisher(session, keys.topic("r1", keys.SCAN_DONE), "r1", "s1")
+        time.sleep(1.0)  # let the subscription propagate
+        for iteration in (0, 1):
+            goals.put(NavGoal(iteration=iteration))
+        recompositions.put(Recomposition(iteration=1, objects=[_placed(tiny_catalog, 1, 1.0)]))
+        _wait(lambda: goals_recorded() == [0, 1], 20, "the first goals on disk")
+        stack.processes["recorder"].kill()  # SIGKILL: no summary, no footer
+        _wait(lambda: stack.restarts.get("recorder") == 1 and stack.processes["recorder"].poll() is None
+              and alive_now(session, keys.robot_alive("r1", "recorder"), timeout_s=0.5), 30, "the restart")
+        time.sleep(1.0)  # its subscription propagates
+        for iteration in (2, 3):
+            goals.put(NavGoal(iteration=iteration))
+        done.put(ScanDone(iterations=4, reason="view budget spent"))
+        _wait(lambda: (out / "recomposition.json").exists(), 30, "the outputs")
+        session.close()
+    assert segment_paths(out) == [first, out / "recording.1.mcap"]
+    assert goals_recorded() == [0, 1, 2, 3], "every goal once, in order, across both segments"
+    assert [m.type_name for m in recorded_messages(out)][-1] == "ScanDone"
+    info = recording_info(first)
+    assert (info.complete, info.segments, info.identity["scan"]) == (False, 2, "s1")
+    final = json.loads((out / "recomposition.json").read_text())
+    assert [o["id"] for o in final["objects"]] == [1], "the recomposition from before the kill (recompositions.jsonl)"
