@@ -3,8 +3,8 @@
 For each NavGoal k (see the scan-loop protocol): follow the path (NavStatus "moving"), capture
 ``frames_per_view`` RGBDFrames at the goal (and one every ``frames_while_moving_m`` on the way), publish NavStatus "reached" — or "failed" with the reason, after stopping short of
 the collision and still capturing where it stopped — then ViewDone k with cumulative odometry.
-An empty path means "capture where you stand" (goal 0). A goal whose iteration was already
-executed is ignored. Pose, odometry and the last iteration are checkpointed after every view,
+An empty path means "capture where you stand" (goal 0). An older goal is ignored; the last goal
+again sends its view's frames again (its answer or its view was lost: a fusion restarted mid-view). Pose, odometry and the last iteration are checkpointed after every view,
 so a restarted capture resumes where the robot is instead of teleporting it home.
 
 The base moves only through the safety gate (services.capture.safety): an operator's start,
@@ -125,6 +125,9 @@ class CaptureService(Service):
                                                      session=self.bus.session)
         self.checkpoint = state_dir(self.config.checkpoint_dir) / self.robot / self.scan / "capture.json"
         self.last_iteration = -1
+        self.last_view: tuple[list[CapturedFrame], bool, str] | None = None
+        """The last view's frames as captured, whether its goal was reached, and why not: what a
+        repeat of its goal sends again (None after a restart: the view is captured again in place)."""
         self.odometry_base = Odometry()
         self.map = MapFrame()
         """The latest localisation correction: where the odometry frame sits in the planner's map."""
@@ -196,17 +199,33 @@ class CaptureService(Service):
     def on_goal(self, goal: NavGoal) -> None:
         """Execute one goal: move, capture, report, ViewDone.
 
-        An older goal is ignored. The last goal again means its answer was lost (the planner
-        resends a goal no NavStatus answered), so the view is captured again where the robot
-        stands, without moving, and reported as before (fusion republishes its state for a view it
-        already fused).
+        An older goal is ignored. The last goal again means its answer or its view was lost (the
+        planner resends a goal no NavStatus answered, or whose view fusion does not have: a fusion
+        restarted mid-view), so the view's frames are sent again as they were captured, then its
+        NavStatus and ViewDone (fusion republishes its state for a view it already fused). Sending
+        the same frames, not new ones, keeps the scan what it would have been without the loss;
+        a capture restarted since has no frames of it and captures the view again where the robot
+        stands, without moving.
         """
         if goal.iteration < self.last_iteration:
             event(self.log, logging.INFO, "ignored an old goal", iteration=goal.iteration)
             return
+        if goal.iteration == self.last_iteration and self.last_view is not None:
+            frames, reached, detail = self.last_view
+            event(self.log, logging.WARNING, "goal repeated: sending its view's frames again",
+                  iteration=goal.iteration, frames=len(frames))
+            self.counters["views_resent"] += 1
+            self._report_view(goal, [self._publish_frame(frame) for frame in frames], reached, detail)
+            return
         if goal.iteration == self.last_iteration:
             event(self.log, logging.WARNING, "goal repeated: capturing its view again in place", iteration=goal.iteration)
             goal = replace(goal, path=np.zeros((0, 2)))
+        captured: list[CapturedFrame] = []
+
+        def take() -> int:
+            captured.append(self.backend.capture())
+            return self._publish_frame(captured[-1])
+
         seqs: list[int] = []
         reached, detail = True, ""
         if len(goal.path):
@@ -221,11 +240,16 @@ class CaptureService(Service):
                     reached, detail = False, move.detail
                     break
                 if not last:
-                    seqs.append(self._publish_frame(self.backend.capture()))
+                    seqs.append(take())
         for _ in range(self.config.frames_per_view):
             if seqs and self.backend.exhausted:
                 break  # a recording's end: the view has what was left
-            seqs.append(self._publish_frame(self.backend.capture()))
+            seqs.append(take())
+        self.last_view = (captured, reached, detail)
+        self._report_view(goal, seqs, reached, detail)
+
+    def _report_view(self, goal: NavGoal, seqs: list[int], reached: bool, detail: str) -> None:
+        """NavStatus and ViewDone of ``goal``'s view (its frames ``seqs`` are out), then the checkpoint."""
         self._status(goal, "reached" if reached else "failed", detail)
         if not reached:
             event(self.log, logging.WARNING, "goal not reached", iteration=goal.iteration, detail=detail)

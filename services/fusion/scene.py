@@ -62,6 +62,9 @@ class FusionConfig:
     view_wait_s: float = 2.0
     """How long a ViewDone waits for the last frames of its view after the latest frame fusion
     integrated (the service), seconds."""
+    announce_delay_s: float = 1.0
+    """A fusion that restored its checkpoint publishes the restored state once, this long after it
+    started (the planner learns that a view in progress was lost, the service), seconds."""
     segmentation: FusionSegmentationConfig = field(default_factory=FusionSegmentationConfig)
     """Masks from the segmentation expert for frames that carry none (the service)."""
 

@@ -12,7 +12,11 @@ publishes SceneState(iteration=k) on ``fusion/state`` (congestion control BLOCK,
 answers queries on ``fusion/state`` with the latest state; on stop it finishes a view still waiting for its
 frames, or checkpoints the frames that came since the last view. On start it restores that
 checkpoint when one of this robot and scan exists, so a fusion killed mid-scan comes back with the
-state of its last view. A ViewDone for a view already fused (a duplicate after a restart) republishes the latest
+state of its last view, and announces it (publishes it once, ``announce_delay_s`` after start): a
+view that was in progress when it died is lost with its frames, and the planner, seeing the older
+state, sends that view's goal again (capture sends the view's frames again). A ViewDone whose
+first frames never came (they went out before this process subscribed) is refused once the same
+way: fusion republishes its latest state instead of fusing a partial view. A ViewDone for a view already fused (a duplicate after a restart) republishes the latest
 state instead of fusing again. Frames and views come on separate subscriptions, so a ViewDone
 may overtake the last frames of its view: it waits until a frame with its ``last_seq`` came, or
 ``view_wait_s`` passed.
@@ -50,6 +54,15 @@ class FusionService(Service):
         self._frames_in_view = 0
         self._last_frame_seq = -1
         """Highest sequence number of the frames received since the last view."""
+        self._first_frame_seq: int | None = None
+        """Lowest sequence number of the frames received since the last view (None: none came)."""
+        self._refused_view = -1
+        """The iteration of the last view refused as incomplete (each view is refused once at most)."""
+        self._announce = False
+        """A restored state is still to be announced (see :meth:`announce_restored`)."""
+        self._told_lacking = False
+        """The planner was told, since the last view fused, that a view is lacking (an announcement
+        or a refusal): once is enough, the goal is sent again once."""
         self._pending: tuple[ViewDone, float] | None = None
         """A view waiting for its last frames, with its deadline (time.monotonic())."""
         if self.config.checkpoint:
@@ -66,6 +79,7 @@ class FusionService(Service):
         self.subscribe(keys.VIEW, ViewDone, self.on_view, capacity=16)
         self.serve_latest(keys.FUSION_STATE, lambda: self.fusion.latest)
         self.every(0.1, self.check_pending)
+        self.every(self.config.announce_delay_s, self.announce_restored)
 
     def restore(self) -> None:
         """Load this robot and scan's checkpoint, if there is a usable one."""
@@ -79,9 +93,25 @@ class FusionService(Service):
             self.fusion = SceneFusion(self.config)
             return
         if state is not None:
+            self._announce = self.fusion.latest is not None
             event(self.log, logging.INFO, "restored checkpoint", path=str(self.checkpoint_file),
                   iteration=self.fusion.iteration, frames=self.fusion.n_frames,
                   objects=len(self.fusion.tracker.objects))
+
+    def announce_restored(self) -> None:
+        """Publish the restored latest state once, ``announce_delay_s`` after start (when the
+        planner's subscription has reached this new session): a planner waiting for a later view
+        learns at once that it was lost with the process, and sends its goal again."""
+        if self._announce:
+            self._announce = False
+            self.counters["restored_announced"] += 1
+            self._tell_lacking()
+
+    def _tell_lacking(self) -> None:
+        """Publish the latest state as the sign that a later view is lacking, once per view fused."""
+        if not self._told_lacking:
+            self._told_lacking = True
+            self.state_publisher.put(self.fusion.latest)
 
     def on_frame(self, frame: RGBDFrame) -> None:
         """Queue a frame (sent to the expert when it has no masks) and integrate those whose turn has come."""
@@ -102,6 +132,8 @@ class FusionService(Service):
     def integrate(self, frame: RGBDFrame) -> None:
         """Integrate one frame, then finish a view that was waiting for it."""
         self._last_frame_seq = max(self._last_frame_seq, frame.header.seq)
+        if self._first_frame_seq is None or frame.header.seq < self._first_frame_seq:
+            self._first_frame_seq = frame.header.seq
         try:
             self.fusion.integrate(frame)
         except FrameRejected as exc:
@@ -111,7 +143,7 @@ class FusionService(Service):
             self.counters["frames"] += 1
             self._frames_in_view += 1
         if self._pending is not None and self._last_frame_seq >= self._pending[0].last_seq:
-            self.finish_view(self._pending[0])
+            self.finish_or_refuse(self._pending[0])
         elif self._pending is not None:  # frames are still coming: the wait runs from the latest
             self._pending = (self._pending[0], time.monotonic() + self.config.view_wait_s)
 
@@ -125,17 +157,43 @@ class FusionService(Service):
             # Frames and views arrive on different subscriptions: the view may overtake its last frames.
             self._pending = (view, time.monotonic() + self.config.view_wait_s)
             return
-        self.finish_view(view)
+        self.finish_or_refuse(view)
+
+    def finish_or_refuse(self, view: ViewDone, *, waited: bool = False) -> None:
+        """Fuse ``view`` — unless its first frames never came (see :meth:`missed_start`)."""
+        self._pending = None
+        if not self.missed_start(view, waited=waited):
+            self.finish_view(view)
+
+    def missed_start(self, view: ViewDone, *, waited: bool) -> bool:
+        """Refuse, once, a view whose first frames never came — a frame of it came, but not its
+        first (frames come in order), or none came within ``view_wait_s`` (``waited``): this process
+        started after them, a fusion restarted mid-view. It republishes its latest state instead
+        (unless its announced restored state said so already), which tells the planner the view is
+        lacking, and capture sends the view's frames again. Refused once, a view whose frames stay
+        missing is fused with what came."""
+        if view.iteration == self._refused_view or self.fusion.latest is None:
+            return False
+        first = self._first_frame_seq
+        if (first is None and not waited) or (first is not None and first <= view.first_seq):
+            return False
+        self._refused_view = view.iteration
+        self.counters["views_refused_incomplete"] += 1
+        event(self.log, logging.WARNING, "view's first frames never came: republishing the latest state instead",
+              iteration=view.iteration, first_seq=view.first_seq, first_frame_seq=self._first_frame_seq,
+              latest=self.fusion.iteration)
+        self._tell_lacking()
+        return True
 
     def check_pending(self) -> None:
         """Finish a view whose last frames did not come within ``view_wait_s``."""
         if self._pending is not None and time.monotonic() >= self._pending[1]:
             self.integrate_ready(wait=True)  # frames still being segmented are not missing
         if self._pending is not None and time.monotonic() >= self._pending[1]:
-            event(self.log, logging.WARNING, "view's last frames missing, fusing without them",
+            event(self.log, logging.WARNING, "view's last frames missing after view_wait_s",
                   iteration=self._pending[0].iteration, last_seq=self._pending[0].last_seq,
                   last_frame_seq=self._last_frame_seq)
-            self.finish_view(self._pending[0])
+            self.finish_or_refuse(self._pending[0], waited=True)
 
     def finish_view(self, view: ViewDone) -> None:
         """The per-view work, publication and checkpoint of view ``view.iteration``."""
@@ -159,6 +217,8 @@ class FusionService(Service):
               rmse_cm=round(correction.rmse_m * 100, 2), **({"rejected": correction.reason} if correction.reason else {}))
         self._frames_in_view = 0
         self._last_frame_seq = -1
+        self._first_frame_seq = None
+        self._told_lacking = False
 
     def on_stop(self) -> None:
         """Finish a view still waiting for its last frames (publish and checkpoint it), or

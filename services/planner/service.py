@@ -7,7 +7,8 @@ on ``fusion/state``), so a restarted planner resumes the scan where it stood ins
 goal 0 again. It does not start while a peer speaks another message schema (common.schema).
 NavStatus "failed" marks a target to avoid; a goal no NavStatus answers is sent
 again after ``goal_resend_s``, and a view whose SceneState does not come within
-``state_watchdog_s`` is taken from fusion's latest state, or taken again. A heartbeat goes out
+``state_watchdog_s`` is taken from fusion's latest state, or taken again — at once when fusion
+publishes a state older than that view (a restarted fusion announces the state it restored). A heartbeat goes out
 every ``heartbeat_period_s`` from a thread of its own (capture stops a moving base when it falls
 silent), and an operator's ``recompose scan stop`` ends the scan (ScanDone). Once sent, the
 ScanDone is also served on its own key (a queryable on ``scan/done``), so the recorder and the
@@ -51,12 +52,13 @@ class PlannerConfig(ScanLoopConfig):
     goal_resend_s: float = 5.0
     """A NavGoal that no NavStatus has answered after this long is sent again, seconds: a goal, or
     its answers, published before their routes existed are otherwise lost for good (capture
-    answers a repeat of its last goal by capturing that view again in place)."""
+    answers a repeat of its last goal by sending that view's frames again)."""
     state_watchdog_s: float = 60.0
     """After capture answered goal k, SceneState k must come within this long, seconds. Otherwise
     the planner asks fusion for its latest state: if fusion has view k (its state was lost on the
     way) the scan goes on from it; if not (a fusion restarted mid-view loses that view's frames),
-    goal k is sent again and capture takes the view again in place."""
+    goal k is sent again and capture sends the view's frames again. The last resort: a restarted
+    fusion's announced state says so within seconds (PlannerService.view_missing)."""
     heartbeat_period_s: float = 0.1
     """Seconds between the planner's heartbeats; capture stops a moving base when they stop
     (capture.safety.planner_timeout_s)."""
@@ -173,6 +175,23 @@ class PlannerService(Service):
         self.awaiting_state = (goal, time.monotonic())
         self.send_goal(goal)
 
+    def view_missing(self, state: SceneState) -> bool:
+        """Whether ``state`` is older than the view capture has answered: fusion says it lacks that
+        view (a restarted fusion announces its restored state; a view whose first frames it never
+        got is refused with its latest state), so the view's goal is sent again now (capture sends
+        the view's frames again) instead of after ``state_watchdog_s``."""
+        if self.awaiting_state is None or self.loop.done is not None:
+            return False
+        goal = self.awaiting_state[0]
+        if state.header.scan != self.scan or state.iteration >= goal.iteration:
+            return False
+        self.counters["views_retaken"] += 1
+        event(self.log, logging.WARNING, "fusion lacks the view: sending its goal again", iteration=goal.iteration,
+              fusion_has=state.iteration)
+        self.awaiting_state = (goal, time.monotonic())
+        self.send_goal(goal)
+        return True
+
     def on_operator(self, command: OperatorCommand) -> None:
         """An operator's stop ends the scan: ScanDone now, and no goal after it (capture has
         stopped the base and holds it); the other commands are capture's."""
@@ -218,6 +237,8 @@ class PlannerService(Service):
 
     def on_state(self, state: SceneState) -> None:
         self.started_scan = True
+        if self.view_missing(state):
+            return
         if self.awaiting_state is not None and state.iteration >= self.awaiting_state[0].iteration:
             self.awaiting_state = None
         step = self.loop.on_state(state)

@@ -94,6 +94,7 @@ def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, 
         goals.put(NavGoal(iteration=1, target=RobotPose(float(target[0]), float(target[1]), heading + np.pi / 2),
                           path=target[None], camera_pitch=0.2, reason="test"))
         frames, statuses, views = _collect(bus, 1)
+        taken = frames
         view = [v for v in views if v.iteration == 1][0]
         final = [s for s in statuses if s.iteration == 1][-1]
         assert final.state == "reached", final.detail
@@ -102,11 +103,15 @@ def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, 
         assert (view.pose.x, view.pose.y) == pytest.approx(tuple(target), abs=1e-6)
         while bus.inbox.get(timeout=1.0) is not None:  # each topic has its own pump: drain stragglers
             pass
-        # the last goal again (its answer was lost): the view is captured again in place, no motion
+        # the last goal again (its answer or its view was lost): the view's frames are sent again, no motion
         goals.put(NavGoal(iteration=1, target=RobotPose(0.0, 0.0, 0.0), path=np.array([[0.0, 0.0]])))
         frames, statuses, views = _collect(bus, 1)
         again = [v for v in views if v.iteration == 1][0]
         assert len(frames) == 2 and [s.state for s in statuses] == ["reached"]
+        for sent, resent in zip(taken, frames, strict=True):  # the same frames, not new ones: the scan is unchanged
+            np.testing.assert_array_equal(resent.depth, sent.depth)
+            assert resent.header.seq > sent.header.seq
+        assert (again.first_seq, again.last_seq) == (frames[0].header.seq, frames[1].header.seq)
         assert again.odometry.distance_m == pytest.approx(0.3, abs=1e-6)
         assert (again.pose.x, again.pose.y) == pytest.approx(tuple(target), abs=1e-6)
         while bus.inbox.get(timeout=1.0) is not None:

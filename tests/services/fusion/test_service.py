@@ -75,6 +75,8 @@ def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room
         assert stack.restarts.get("fusion") == 1
         restored = _latest(session, "r1")
         assert _body(restored) == _body(first)
+        announced = receive(bus, "state", SceneState, lambda s: True)  # published unasked, once restored
+        assert _body(announced) == _body(first)
 
         send_view(1)
         second = receive(bus, "state", SceneState, lambda s: s.iteration == 1)
@@ -107,3 +109,38 @@ def test_sigterm_checkpoints_the_frames_that_came_since_the_last_view(room_scans
         assert fusion.returncode == 0
         assert "checkpointed on stop frames_since_view=8" in stack.log_tail("fusion")
     assert (tmp_path / "r1" / "s1" / "fusion.ckpt").is_file()
+
+
+def test_a_view_whose_first_frames_never_came_is_refused_once_and_fused_when_sent_again(room_scans, tmp_path):
+    """As a fusion restarted mid-view sees it: the view's last frames and its ViewDone, not its first
+    frames. It republishes its latest state (the planner sends the goal again) instead of fusing a
+    partial view; the view sent again in full is fused."""
+    scan = room_scans(0)
+    services = {"fusion": {"checkpoint_dir": str(tmp_path), "localisation": {"enabled": False}}}
+    deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
+    with Stack(deployment, [ServiceSpec("fusion")], restart=False) as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        bus = Bus(session, "r1", "s1")
+        bus.subscribe(keys.topic("r1", keys.FUSION_STATE), "state")
+        bus.subscribe(keys.health("fusion", "r1-0"), "health")
+        frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
+        views = Publisher(session, keys.topic("r1", keys.VIEW), "r1", "s1")
+        time.sleep(1.0)  # let the subscriptions propagate
+
+        def send_view(iteration: int, skip_first: int = 0) -> None:
+            seqs = [frames.put(message) for message in scan.messages(scan.views[iteration])]
+            done = scan.view_done(iteration)
+            done.first_seq, done.last_seq = seqs[0] - skip_first, seqs[-1]  # as if the first ones went unheard
+            views.put(done)
+
+        send_view(0)
+        receive(bus, "state", SceneState, lambda s: s.iteration == 0)
+        send_view(1, skip_first=3)
+        refused = receive(bus, "state", SceneState, lambda s: True)
+        assert refused.iteration == 0
+        health = receive(bus, "health", Health, lambda h: h.counters.get("views_refused_incomplete", 0) == 1)
+        assert health.counters["views"] == 1
+        send_view(1)  # capture sends the view's frames again
+        fused = receive(bus, "state", SceneState, lambda s: True)
+        assert fused.iteration == 1 and fused.objects
+        bus.close()
