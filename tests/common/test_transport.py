@@ -144,6 +144,31 @@ def test_inbox_back_pressure_blocks_then_releases():
     assert inbox.get(timeout=1).route == "b"
 
 
+def test_inbox_offer_never_waits():
+    from common.transport import Delivery
+
+    inbox = Inbox(capacity=1)
+    assert inbox.offer(Delivery("a", b"1", 0.0)) and not inbox.offer(Delivery("b", b"2", 0.0))  # full: dropped
+    assert inbox.get(timeout=1).route == "a" and inbox.get(timeout=0.1) is None
+    inbox.close()
+    assert not inbox.offer(Delivery("c", b"3", 0.0))
+
+
+def test_ask_puts_a_queryables_answers_in_the_inbox_and_skips_error_replies(session_factory):
+    server, asker = session_factory(), Bus(session_factory(), "r1", "s1")
+    good = server.declare_queryable("recompose/r1/scan/done", lambda query: query.reply(query.key_expr, b"end"))
+    bad = server.declare_queryable("recompose/r1/fusion/state", lambda query: query.reply_err(b"unavailable"))
+    time.sleep(0.5)  # let the queryables reach the router
+    asker.ask("recompose/r1/scan/done", "end", timeout_s=2.0)  # returns at once: the answer comes later
+    delivery = asker.inbox.get(timeout=5)
+    assert (delivery.route, delivery.payload, delivery.key) == ("end", b"end", "recompose/r1/scan/done")
+    asker.ask("recompose/r1/fusion/state", "state", timeout_s=1.0)
+    assert asker.inbox.get(timeout=1.5) is None
+    good.undeclare()
+    bad.undeclare()
+    asker.close()
+
+
 def test_control_topics_go_reliably_ahead_of_frames(session_factory):
     session = session_factory()
     settings = {}
