@@ -209,14 +209,23 @@ class PointMap:
         self.voxel_m, self.max_points = voxel_m, max_points
         self.points = np.zeros((0, 3), np.float32)
         self.normals = np.zeros((0, 3), np.float32)
+        self._tree: cKDTree | None = None
 
     def __len__(self) -> int:
         return len(self.points)
+
+    @property
+    def tree(self) -> cKDTree:
+        """A KD-tree of the points, built once per change of the map."""
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree
 
     def add(self, points: np.ndarray, normals: np.ndarray) -> None:
         """Add map-frame points (N, 3) with unit normals (N, 3), thinned with what is there."""
         thinned = thin(np.vstack([self.points, points]), np.vstack([self.normals, normals]), self.voxel_m)
         self.points, self.normals = (a[-self.max_points:] for a in thinned)
+        self._tree = None
 
     def to_state(self) -> dict[str, np.ndarray]:
         return {"points": self.points, "normals": self.normals}
@@ -227,6 +236,7 @@ class PointMap:
         if len(points) != len(normals):
             raise ValueError("checkpoint: the localisation map's points and normals differ in number")
         self.points, self.normals = points, normals
+        self._tree = None
 
 
 class Localiser:
@@ -281,6 +291,8 @@ class Localiser:
             return Registration(guess, T_odom_cam, accepted=False, covariance=predicted,
                                 reason=f"{len(points)} valid depth points")
         found, fitness, rmse, best, information = self._icp(points, guess)
+        if self._alignment_cost(points, found) >= self._alignment_cost(points, guess):
+            found = guess  # ICP slid off a pose that explains the frame as well: the frame confirms the prediction
         correction = found @ np.linalg.inv(T_odom_cam)
         if self.config.planar:
             correction = planar(correction)
@@ -306,6 +318,15 @@ class Localiser:
         T_map_cam = pose_prior.apply_delta(registered, fused - delta)
         return Registration(T_map_cam, T_odom_cam, accepted=True, fitness=fitness, rmse_m=rmse, covariance=covariance)
 
+    def _alignment_cost(self, points: np.ndarray, T_map_cam: np.ndarray) -> float:
+        """Mean squared distance, m², of camera-frame ``points`` at ``T_map_cam`` to the map, each
+        truncated at the finest correspondence distance: how well a pose explains the frame, unmatched
+        points counting fully (ICP's own residual covers the matched ones only, so it cannot tell a
+        slide along a repetitive wall from a correction)."""
+        reach = self.config.max_correspondence_m[-1]
+        distance, _ = self.map.tree.query(points @ T_map_cam[:3, :3].T + T_map_cam[:3, 3], distance_upper_bound=reach)
+        return float(np.mean(np.square(np.minimum(distance, reach))))
+
     def _icp(self, points: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float, float, float, np.ndarray]:
         """Point-to-plane ICP of camera-frame ``points`` onto the map from ``guess``, coarse to fine:
         (T_map_cam, fitness, rmse, largest information eigenvalue about the correspondences' centroid,
@@ -324,9 +345,8 @@ class Localiser:
                 pose = step @ pose
                 if np.linalg.norm(step[:3, 3]) < 1e-5 and abs(np.trace(step[:3, :3]) - 3) < 1e-9:
                     break
-        tree = cKDTree(self.map.points)
         moved = points @ pose[:3, :3].T + pose[:3, 3]
-        distance, index = tree.query(moved, distance_upper_bound=self.config.max_correspondence_m[-1])
+        distance, index = self.map.tree.query(moved, distance_upper_bound=self.config.max_correspondence_m[-1])
         matched = np.isfinite(distance)
         if matched.sum() < 6:
             return pose, float(matched.mean()), 0.0, 0.0, np.zeros((3, 3))  # too few correspondences: rejected

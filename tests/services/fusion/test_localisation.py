@@ -147,3 +147,27 @@ def test_information_floor_of_hand_made_correspondences():
     corner = np.vstack([plane, plane[:, [2, 0, 1]], plane[:, [1, 2, 0]]])
     normals = np.vstack([up, up[:, [2, 0, 1]], up[:, [1, 2, 0]]])
     assert information_floor(corner, normals) > 0.05
+
+
+def test_a_registration_that_explains_the_frame_worse_than_odometry_keeps_the_prediction(monkeypatch):
+    """ICP can slide into a wrong minimum (on a training room's replay: 13 cm and 1.9° off an exact
+    pose, fitness 0.61, accepted by the gate); the frame's truncated residual at odometry's pose then
+    beats the registered one's, and the frame confirms the prediction instead of moving it."""
+    scene = _scene(ROOM)
+    localiser = _localiser()
+    seen = camera_pose(np.array([1.0, 1.0, 1.3]), math.radians(40), 0.3)
+    _seed_map(localiser, scene, [seen])
+    true = camera_pose(np.array([1.3, 1.1, 1.3]), math.radians(45), 0.3)
+    slid = _offset(true, 0.13, 0.0, 1.9)
+    icp = localiser._icp
+    monkeypatch.setattr(localiser, "_icp", lambda points, guess: (slid, *icp(points, guess)[1:]))
+    registration = localiser.register(_frame(scene, true, true))
+    assert registration.accepted, registration.reason
+    np.testing.assert_allclose(registration.T_map_cam, true, atol=1e-9)
+    monkeypatch.undo()
+    odom = _offset(true, 0.06, -0.04, 1.0)  # a real correction explains the frame better: the prior weighs it in
+    corrected = localiser.register(_frame(scene, true, odom))
+    assert corrected.accepted
+    moved_m = np.linalg.norm(corrected.T_map_cam[:3, 3] - odom[:3, 3])
+    assert moved_m > 0.001 and np.linalg.norm(corrected.T_map_cam[:3, 3] - true[:3, 3]) < np.linalg.norm(
+        odom[:3, 3] - true[:3, 3])
