@@ -8,8 +8,10 @@ protocol on a pipe (``deploy/headless_chromium.py``), WebGL through SwiftShader.
 - the viewer as a user sees it (the viewer's own layout), saved where ``--png`` says;
 - a check view: only the layout and the placed models, from a fixed eye, on a plain background.
   For every object of ``recomposition.json`` the eye's projection (rerun's: 55° vertical field of
-  view, centred on the view) of its box must hold pixels of its category's hue, more of them than
-  the view holds on average, or the check fails.
+  view, centred on the view) of its box, less what boxes nearer the eye cover, must hold pixels of
+  its category's hue, more of them than the view holds on average, or the check fails. An object
+  hidden that way (less than a fifth of its box in sight) is reported as occluded and not judged;
+  the check fails when more than half of the objects are.
 """
 
 from __future__ import annotations
@@ -114,24 +116,34 @@ def check_colours(image: np.ndarray, objects: list[dict], extents: dict[str, np.
                   target: np.ndarray) -> list[str]:
     """One failure line per object whose category hue does not show where its box projects."""
     rect = view_rect(image)
-    failures = []
-    for obj in objects:
-        colour = category_colour(obj["category"])[:3] / 255
-        hue = colorsys.rgb_to_hsv(*colour)[0]
-        if obj["cad_id"] not in extents:
-            failures.append(f"{obj['category']} #{obj['id']} ({obj['cad_id']} is not in the catalog)")
-            continue
+    failures = [f"{o['category']} #{o['id']} ({o['cad_id']} is not in the catalog)" for o in objects
+                if o["cad_id"] not in extents]
+    placed = [o for o in objects if o["cad_id"] in extents]
+    masks, depths = [], []
+    for obj in placed:
         box = extents[obj["cad_id"]] * np.asarray(obj["scale"])
         corners = obb_corners(np.asarray(obj["translation"]), quat_to_matrix(np.asarray(obj["rotation"])), box)
-        inside = polygon_mask(image.shape[:2], project(corners, position, target, rect))
+        masks.append(polygon_mask(image.shape[:2], project(corners, position, target, rect)))
+        depths.append(float(np.linalg.norm(np.asarray(obj["translation"]) - position)))
+    occluded = 0
+    for obj, inside, depth in zip(placed, masks, depths, strict=True):
+        nearer = [mask for mask, other in zip(masks, depths, strict=True) if other < depth]
+        visible = inside & ~np.logical_or.reduce(nearer) if nearer else inside
+        hue = colorsys.rgb_to_hsv(*(category_colour(obj["category"])[:3] / 255))[0]
         matching = hue_mask(image, hue)
-        share = matching[inside].mean() if inside.any() else 0.0
         overall = matching[rect[1]:rect[3], rect[0]:rect[2]].mean()
-        verdict = "ok" if share > max(2 * overall, 0.03) else "MISSING"
-        print(f"  {obj['category']:>10} #{obj['id']:<3} {inside.sum():6d} px, {100 * share:5.1f} % its hue "
-              f"(view {100 * overall:4.1f} %): {verdict}")
-        if verdict != "ok":
-            failures.append(f"{obj['category']} #{obj['id']}")
+        if visible.sum() < max(0.2 * inside.sum(), 100):
+            verdict, share = "occluded (not judged)", 0.0
+            occluded += 1
+        else:
+            share = matching[visible].mean()
+            verdict = "ok" if share > max(2 * overall, 0.03) else "MISSING"
+            if verdict != "ok":
+                failures.append(f"{obj['category']} #{obj['id']}")
+        print(f"  {obj['category']:>10} #{obj['id']:<3} {visible.sum():6d} of {inside.sum():6d} px in sight, "
+              f"{100 * share:5.1f} % its hue (view {100 * overall:4.1f} %): {verdict}")
+    if occluded > len(placed) / 2:
+        failures.append(f"{occluded} of {len(placed)} objects hidden behind others: the check view saw too little")
     return failures
 
 
@@ -167,7 +179,7 @@ def main() -> int:
         print(f"category colours missing where their poses project: {', '.join(failures)} "
               f"(see {arguments.out / 'viewer-check.png'})")
         return 1
-    print(f"every placed model's category colour shows where its pose projects ({len(objects)} objects)")
+    print(f"every placed model in sight shows its category colour where its pose projects ({len(objects)} objects)")
     return 0
 
 
