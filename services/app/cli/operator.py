@@ -21,23 +21,12 @@ TimeoutOption = Annotated[float, typer.Option(help="How long to wait for capture
 def _send(command: str, config: Path | None, robot: str | None, connect: list[str] | None, reason: str,
           timeout: float) -> None:
     """Send one command and print capture's answer; exit 1 when none came."""
-    from dataclasses import replace
-
-    from common.config import load_deployment
-    from common.transport import open_session
+    from services.app.cli.client import client_deployment, open_client
     from services.app.operator import NoAnswer, send_command
 
-    try:
-        deployment = load_deployment(config)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc)) from exc
-    transport = replace(deployment.transport, mode="client", listen=[], **({"connect": connect} if connect else {}))
+    deployment, transport = client_deployment(config, connect)
     robot = robot or deployment.robot
-    try:
-        session = open_session(transport, retry_s=timeout)
-    except ConnectionError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
+    session = open_client(transport, timeout)
     try:
         state = send_command(session, robot, command, reason, timeout)
     except NoAnswer as exc:

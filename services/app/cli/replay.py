@@ -19,34 +19,26 @@ def replay(recording: Annotated[Path, typer.Argument(help="A scan's recording.mc
            timeout: Annotated[float, typer.Option(help="How long to wait for the router, seconds.")] = 10.0) -> None:
     """Re-publish a recorded scan's messages on their original keys, at the recorded pace, for any
     subscriber or viewer to watch it again."""
-    from dataclasses import replace
-
     from rich.console import Console
     from rich.progress import Progress
 
-    from common.config import load_deployment
     from common.progress import progress_columns
-    from common.transport import open_session
+    from services.app.cli.client import client_deployment, open_client
     from services.recorder.replay import ReplayError, recording_info
     from services.recorder.replay import replay as replay_recording
 
     if not speed > 0:
         raise typer.BadParameter(f"expected a speed > 0, got {speed}", param_hint="--speed")
+    _, transport = client_deployment(config, connect)
     try:
-        deployment = load_deployment(config)
         info = recording_info(recording)
     except ValueError as exc:  # a ReplayError too
         raise typer.BadParameter(str(exc)) from exc
-    transport = replace(deployment.transport, mode="client", listen=[], **({"connect": connect} if connect else {}))
     console = Console(stderr=True)
     scan = f"robot {info.identity['robot']}, scan {info.identity['scan']}" if "scan" in info.identity else "a scan"
     state = "" if info.complete else " (cut short: replaying its complete chunks)"
     console.print(f"replaying {recording} ({scan}){state} onto {', '.join(transport.connect)} at {speed:g}x")
-    try:
-        session = open_session(transport, retry_s=timeout)
-    except ConnectionError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
+    session = open_client(transport, timeout)
     try:
         with Progress(*progress_columns("replay", "topic"), console=console) as bar:
             task = bar.add_task("replay", total=info.messages, topic="")

@@ -30,21 +30,15 @@ def view(config: Annotated[Path | None, typer.Option("--config", "-c", help="Dep
     """Show a running scan live: the camera, fused clouds, occupancy, layout, the CAD models, the
     planner's heat and candidate views, the next goal and the path driven."""
     import logging
-    from dataclasses import replace
 
-    from common.config import load_deployment
-    from common.transport import open_session
+    from services.app.cli.client import client_deployment, open_client
     from services.app.launcher import Interrupted, raise_on_termination
     from services.app.viewer.entities import LogConfig
     from services.app.viewer.live import ScanViewer, ViewerConfig
     from services.app.viewer.sinks import Outputs, close_recording, open_recording
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    try:
-        deployment = load_deployment(config)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc)) from exc
-    transport = replace(deployment.transport, mode="client", listen=[], **({"connect": connect} if connect else {}))
+    deployment, transport = client_deployment(config, connect)
     robot = robot or deployment.robot
     outputs = Outputs(save=save, web=web, spawn=spawn or (save is None and not web))
     try:
@@ -53,11 +47,10 @@ def view(config: Annotated[Path | None, typer.Option("--config", "-c", help="Dep
         typer.echo(f"error: {exc} (--web, --save PATH)", err=True)
         raise typer.Exit(1) from None
     try:
-        session = open_session(transport, retry_s=timeout)
-    except ConnectionError as exc:
+        session = open_client(transport, timeout)
+    except typer.Exit:
         close_recording(recording)
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
+        raise
     viewer = ScanViewer(session, robot, recording, ViewerConfig(
         max_frame_hz=max_frame_hz, scan=scan, log=LogConfig(catalog=str(catalog) if catalog else None)))
     for line in where:
