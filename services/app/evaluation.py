@@ -174,37 +174,84 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
             markdown_table("Table 3 — recomposition ablations (replayed on the ours scans)",
                            results["table3_recomposition_ablations"], TABLE3),
             markdown_table("Table 4 — NBV ablations", results["table4_nbv_ablations"], TABLE4)]
+    if results.get("curve_areas"):
+        text += ["### Area under the PA curves (each room's last value carried forward)", "",
+                 "| method | PA over views 1..max | PA over DC 0..longest |", "|---|---|---|"]
+        text += [f"| {method} | {areas.get('PA_auc_views', float('nan')):.3f} | {areas.get('PA_auc_DC', float('nan')):.3f} |"
+                 for method, areas in results["curve_areas"].items()] + [""]
     if results["failures"]:
         text.append("Failed scans (see failure.txt in each): " + ", ".join(results["failures"]) + "\n")
     path.write_text("\n".join(text))
 
 
-def accuracy_curves(config: EvalConfig, metric: str = "PA") -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per method: view counts and mean ``metric`` of the recomposition after that many views."""
+def room_progress(directory: Path, scorer_for: Callable[[Path], Any]) -> list[dict[str, Any]]:
+    """A scan's per-iteration figures: report.json's ``progress``, or for a report written before
+    it existed, its recompositions.jsonl scored afresh (views only; no DC)."""
+    report = json.loads((directory / "report.json").read_text())
+    if report.get("progress"):
+        return report["progress"]
+    history = directory / "recompositions.jsonl"
+    if not history.exists():
+        return []
+    scorer = scorer_for(directory)
+    rows = []
+    for line in history.read_text().splitlines():
+        entry = json.loads(line)
+        figures = scorer.score(entry).figures
+        rows.append({"iteration": int(entry["iteration"]), "views": int(entry["iteration"]) + 1,
+                     **{name: figures[name] for name in ("CA", "PA", "GE")}})
+    return rows
+
+
+def carried(rows: list[dict[str, Any]], axis: str, grid: np.ndarray, metric: str = "PA") -> np.ndarray:
+    """``metric`` at each ``grid`` value of ``axis`` ("views" or "DC"): the value of the last
+    iteration at or before it, carried forward past the scan's end; 0 before the first recomposition."""
+    points = sorted((row[axis], row[metric]) for row in rows if row.get(axis) is not None and row.get(metric) is not None)
+    values = np.zeros(len(grid))
+    for position, value in points:
+        values[np.asarray(grid) >= position] = value
+    return values
+
+
+def accuracy_curves(config: EvalConfig, axis: str = "views", metric: str = "PA"
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per method: a grid of ``axis`` (views 1..max_views, or DC metres 0..the longest scan in
+    1 m steps) and the mean over rooms of ``metric`` carried forward (a room that stopped keeps its
+    last value: no survivor bias)."""
     from common.scene_spec import SceneSpec
     from sim.catalog import open_catalog
     from sim.metrics import RecompositionScorer
     from sim.model_geometry import ModelGeometry
 
     geometry = ModelGeometry(open_catalog(config.catalog))
+
+    def scorer_for(directory: Path) -> RecompositionScorer:
+        return RecompositionScorer(SceneSpec.load(directory / "scene_spec.json"), geometry)
+
+    progress = {method: [room_progress(scan_dir(config.out, method, seed), scorer_for) for seed in config.seeds
+                         if (scan_dir(config.out, method, seed) / "report.json").exists()]
+                for method in config.methods}
+    if axis == "views":
+        grid = np.arange(1, config.max_views + 1, dtype=float)
+    else:
+        longest = max((row.get(axis) or 0.0 for rooms in progress.values() for rows in rooms for row in rows), default=0.0)
+        grid = np.arange(0.0, np.ceil(longest) + 1.0)
     curves = {}
-    for method in config.methods:
-        per_view: dict[int, list[float]] = {}
-        for seed in config.seeds:
-            directory = scan_dir(config.out, method, seed)
-            history = directory / "recompositions.jsonl"
-            if not (directory / "report.json").exists() or not history.exists():
-                continue
-            scorer = RecompositionScorer(SceneSpec.load(directory / "scene_spec.json"), geometry)
-            for line in history.read_text().splitlines():
-                entry = json.loads(line)
-                value = scorer.score(entry).figures.get(metric)
-                if value is not None:
-                    per_view.setdefault(int(entry["iteration"]) + 1, []).append(value)
-        if per_view:
-            views = np.array(sorted(per_view))
-            curves[method] = (views, np.array([np.mean(per_view[v]) for v in views]))
+    for method, rooms in progress.items():
+        rooms = [rows for rows in rooms if any(row.get(axis) is not None for row in rows)]
+        if rooms:
+            curves[method] = (grid, np.mean([carried(rows, axis, grid, metric) for rows in rooms], axis=0))
     return curves
+
+
+def curve_areas(config: EvalConfig) -> dict[str, dict[str, float]]:
+    """Per method, the normalised area under the carried-forward PA curves: the mean PA over views
+    1..max_views (``PA_auc_views``) and over DC 0..the longest scan's metres (``PA_auc_DC``)."""
+    areas: dict[str, dict[str, float]] = {}
+    for axis in ("views", "DC"):
+        for method, (_, values) in accuracy_curves(config, axis).items():
+            areas.setdefault(method, {})[f"PA_auc_{axis}"] = float(np.mean(values))
+    return areas
 
 
 def write_plots(config: EvalConfig, results: dict[str, Any]) -> list[Path]:
@@ -215,16 +262,19 @@ def write_plots(config: EvalConfig, results: dict[str, Any]) -> list[Path]:
     import matplotlib.pyplot as plt
 
     written = []
-    curves = accuracy_curves(config)
-    if curves:
+    for axis, label, name in (("views", "views", "pa_vs_views.png"), ("DC", "path length DC (m)", "pa_vs_dc.png")):
+        curves = accuracy_curves(config, axis)
+        if not curves:
+            continue
         figure, axes = plt.subplots(figsize=(6, 4))
-        for method, (views, values) in curves.items():
-            axes.plot(views, values, marker=".", label=method)
-        axes.set(xlabel="views", ylabel="PA", title="Pose accuracy versus views", ylim=(0, 1))
+        for method, (grid, values) in curves.items():
+            axes.plot(grid, values, marker="." if axis == "views" else None, label=method)
+        axes.set(xlabel=label, ylabel="PA (each room's last value carried forward)",
+                 title=f"Pose accuracy versus {label}", ylim=(0, 1))
         axes.grid(alpha=0.3)
         axes.legend(fontsize=8)
         figure.tight_layout()
-        written.append(Path(config.out) / "pa_vs_views.png")
+        written.append(Path(config.out) / name)
         figure.savefig(written[-1], dpi=120)
         plt.close(figure)
     rows = {**results["table2_online"], **results["table4_nbv_ablations"]}
@@ -252,7 +302,7 @@ def evaluate(config: EvalConfig, on_scan: Callable[[str, int, dict | None], None
         from services.app.rescore import replay_ablations
 
         replay_ablations(out, config.seeds, ("ours", *RECOMPOSITION_ABLATIONS), config.catalog)
-    results = aggregate(config)
+    results = {**aggregate(config), "curve_areas": curve_areas(config)}
     (out / "results.json").write_text(json.dumps(results, indent=1))
     write_markdown(results, out / "results.md")
     write_plots(config, results)

@@ -75,9 +75,16 @@ class ScanProgress:
     def compute_s(self) -> float:
         """Critical-path compute, seconds: for every view k, from ViewDone k to NavGoal k+1 (or to
         ScanDone after the last view), paired by iteration, not by arrival order."""
+        return self.compute_s_until(self.views[-1].iteration) if self.views else 0.0
+
+    def compute_s_until(self, iteration: int) -> float:
+        """:attr:`compute_s` over the views up to ``iteration`` (the work after view ``iteration``
+        included: its recomposition is made before the next goal)."""
         goals = {goal.iteration: goal.header.stamp for goal in self.goals}
         total = 0.0
         for view in self.views:
+            if view.iteration > iteration:
+                break
             if view.iteration + 1 in goals:
                 total += max(0.0, goals[view.iteration + 1] - view.header.stamp)
             elif self.done is not None and view.iteration == self.views[-1].iteration:

@@ -165,14 +165,37 @@ def _wait_for_outputs(out: Path, since: float, stack: Stack, timeout_s: float = 
                      + stack.log_tail("recorder"))
 
 
+def iteration_progress(scorer, history: Path, progress: ScanProgress) -> list[dict[str, Any]]:
+    """report.json's ``progress``: per iteration, the recomposition after it (recompositions.jsonl)
+    scored like the last, with the views, DC and TC up to it (issue 18: curves against views and
+    metres). An iteration without a recomposition is left out."""
+    if not history.exists():
+        return []
+    views = {view.iteration: view for view in progress.views}
+    rows = []
+    for line in history.read_text().splitlines():
+        entry = json.loads(line)
+        iteration = int(entry["iteration"])
+        if iteration not in views:
+            continue
+        view = views[iteration]
+        figures = scorer.score(entry).figures
+        rows.append({"iteration": iteration, "views": sum(v <= iteration for v in views),
+                     "DC": view.odometry.distance_m,
+                     "TC": (view.odometry.motion_s + progress.compute_s_until(iteration)) / 60.0,
+                     **{name: figures[name] for name in ("CA", "PA", "GE")}})
+    return sorted(rows, key=lambda row: row["iteration"])
+
+
 def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: float) -> dict[str, Any]:
     """report.json: the paper's metrics (docs/metrics.md) for this scan."""
-    from sim.metrics import recomposition_metrics, scanning_figures
+    from sim.metrics import RecompositionScorer, scanning_figures
     from sim.model_geometry import ModelGeometry
     from sim.trajectory_metrics import read_truth, trajectory_errors
 
     recomposition = json.loads((out / "recomposition.json").read_text())
-    metrics = recomposition_metrics(spec, recomposition, ModelGeometry(catalog))
+    scorer = RecompositionScorer(spec, ModelGeometry(catalog))
+    metrics = scorer.score(recomposition)
     truth = read_truth(out / TRUTH_LOG) if (out / TRUTH_LOG).exists() else []
     trajectory = trajectory_errors(truth, [progress.corrections[k] for k in sorted(progress.corrections)])
     next_best_views = max(0, len(progress.goals) - 1)  # goal 0 captures in place; it is no NBV
@@ -182,6 +205,7 @@ def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: f
             "done_reason": progress.done.reason if progress.done else "",
             "restarts": dict(progress.restarts), "scan_end_by_query": progress.scan_end_by_query,
             "trajectory": [[v.pose.x, v.pose.y, v.pose.yaw] for v in progress.views],
+            "progress": iteration_progress(scorer, out / "recompositions.jsonl", progress),
             "peak_rss_mb": {k: v / 2**20 for k, v in sorted(progress.peak_rss_bytes.items())}}
 
 

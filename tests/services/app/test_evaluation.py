@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from services.app.evaluation import (
     EvalConfig,
+    accuracy_curves,
     aggregate,
+    carried,
+    curve_areas,
     evaluate,
     markdown_table,
     parse_seeds,
@@ -66,6 +70,28 @@ def test_tables_come_from_the_reports_of_the_configured_seeds(tmp_path):
     assert (perfect["odometry"], perfect["localisation"]) == ("perfect", False)
     write_markdown(perfect, tmp_path / "results.md")
     assert "Masks learned, perfect odometry, localisation off, raycast renderer." in (tmp_path / "results.md").read_text()
+
+
+def test_a_curve_carries_each_rooms_last_value_forward():
+    rows = [{"views": 1, "DC": 0.0, "PA": 0.2}, {"views": 2, "DC": 1.5, "PA": 0.5}, {"views": 3, "DC": 2.0, "PA": 0.4}]
+    np.testing.assert_allclose(carried(rows, "views", np.arange(1.0, 6.0)), [0.2, 0.5, 0.4, 0.4, 0.4])
+    np.testing.assert_allclose(carried(rows, "DC", np.array([0.0, 1.0, 2.0, 3.0])), [0.2, 0.2, 0.4, 0.4])
+    np.testing.assert_allclose(carried([{"views": 2, "PA": 0.5}], "views", np.arange(1.0, 4.0)), [0.0, 0.5, 0.5])
+
+
+def test_curves_average_every_room_with_no_survivor_bias(tmp_path):
+    """Room 0 stops after 2 views at PA 1.0, room 1 scans 4 views: at views 3 and 4 the mean keeps
+    room 0's 1.0 (a mean of the rooms still scanning would show room 1's alone)."""
+    _report(tmp_path, "ours", 0, PA=1.0, progress=[{"views": 1, "DC": 0.0, "PA": 0.5}, {"views": 2, "DC": 1.0, "PA": 1.0}])
+    _report(tmp_path, "ours", 1, PA=0.2, progress=[{"views": k, "DC": float(k), "PA": 0.2} for k in range(1, 5)])
+    config = EvalConfig(seeds=[0, 1], methods=["ours"], out=tmp_path, max_views=4)
+    grid, values = accuracy_curves(config, "views")["ours"]
+    np.testing.assert_allclose(grid, [1, 2, 3, 4])
+    np.testing.assert_allclose(values, [0.35, 0.6, 0.6, 0.6])
+    dc_grid, dc_values = accuracy_curves(config, "DC")["ours"]
+    np.testing.assert_allclose(dc_grid, [0, 1, 2, 3, 4])
+    np.testing.assert_allclose(dc_values, [0.25, 0.6, 0.6, 0.6, 0.6])
+    assert curve_areas(config)["ours"] == pytest.approx({"PA_auc_views": 0.5375, "PA_auc_DC": 0.53})
 
 
 @pytest.mark.slow

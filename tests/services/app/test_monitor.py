@@ -25,3 +25,4 @@ def test_a_resent_goal_and_a_recaptured_view_count_once():
     assert progress.meters == 1.0 and progress.done is not None and progress.latest_recomposition == 1
     # view 0 -> goal 1 (first sent at 6.5) and the last view (recaptured at 14.0) -> ScanDone
     assert progress.compute_s == pytest.approx(0.5 + 0.25)
+    assert progress.compute_s_until(0) == pytest.approx(0.5) and progress.compute_s_until(1) == pytest.approx(0.75)
