@@ -81,6 +81,11 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
+TURN_Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+"""The −90° turn about x, (x, y, z) -> (x, z, −y), from our z-up world to a y-up one: glTF's
+(services.recorder.exports) and the world Scan2CAD annotations are written in (common.scan2cad)."""
+
+
 def make_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """4x4 rigid transform from a 3x3 rotation and a 3-vector."""
     pose = np.eye(4)

@@ -46,12 +46,12 @@ from typing import Any
 import numpy as np
 
 from common.catalog import SYMMETRIES
-from common.geometry import matrix_to_quat, quat_to_matrix
+from common.geometry import TURN_Z_UP_TO_Y_UP, matrix_to_quat, quat_to_matrix
 
 SHAPENET_TO_OURS = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
 """A: canonical point of a ShapeNetCore v2 model (+y up, front −z) -> ours (+z up, front −y)."""
 
-OURS_TO_SCAN2CAD_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+OURS_TO_SCAN2CAD_WORLD = TURN_Z_UP_TO_Y_UP
 """W: our world (z up) -> the y-up world export writes, (x, y, z) -> (x, z, −y): the scan trs."""
 
 AXES_SHAPENET_TO_OURS = (0, 2, 1)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from common.catalog import CATEGORIES, Catalog
-from common.geometry import make_pose, quat_to_matrix
+from common.geometry import TURN_Z_UP_TO_Y_UP, make_pose, quat_to_matrix
 from common.messages import Layout, PlacedObject, Recomposition, Wall
 from common.obb import OBB
 
@@ -35,7 +35,7 @@ WALL_COLOUR = np.array([235, 235, 235, 255], dtype=np.uint8)
 """sRGB(A) of the walls."""
 ROOT_NODE = "room"
 """The glTF root node's name: it holds :data:`Z_UP_TO_Y_UP`, every other node is its child."""
-Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+Z_UP_TO_Y_UP = make_pose(TURN_Z_UP_TO_Y_UP, np.zeros(3))
 """The root transform from the room's frame (z up) to glTF's (y up): (x, y, z) -> (x, z, -y), a
 rotation of -90° about x, so a viewer shows the floor level and the room's +y as glTF's -z."""
 
