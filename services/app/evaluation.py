@@ -177,7 +177,8 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
     if results.get("curve_areas"):
         text += ["### Area under the PA curves (each room's last value carried forward)", "",
                  "| method | PA over views 1..max | PA over DC 0..longest |", "|---|---|---|"]
-        text += [f"| {method} | {areas.get('PA_auc_views', float('nan')):.3f} | {areas.get('PA_auc_DC', float('nan')):.3f} |"
+        text += ["| " + " | ".join([method, *(f"{areas[key]:.3f}" if key in areas else "–"
+                                               for key in ("PA_auc_views", "PA_auc_DC"))]) + " |"
                  for method, areas in results["curve_areas"].items()] + [""]
     if results["failures"]:
         text.append("Failed scans (see failure.txt in each): " + ", ".join(results["failures"]) + "\n")
@@ -213,11 +214,12 @@ def carried(rows: list[dict[str, Any]], axis: str, grid: np.ndarray, metric: str
     return values
 
 
-def accuracy_curves(config: EvalConfig, axis: str = "views", metric: str = "PA"
-                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per method: a grid of ``axis`` (views 1..max_views, or DC metres 0..the longest scan in
-    1 m steps) and the mean over rooms of ``metric`` carried forward (a room that stopped keeps its
-    last value: no survivor bias)."""
+Progress = dict[str, list[list[dict[str, Any]]]]
+"""Per method, each scanned room's :func:`room_progress`."""
+
+
+def scans_progress(config: EvalConfig) -> Progress:
+    """Every scanned room's per-iteration figures, read (or rescored) once for all the curves."""
     from common.scene_spec import SceneSpec
     from sim.catalog import open_catalog
     from sim.metrics import RecompositionScorer
@@ -228,9 +230,17 @@ def accuracy_curves(config: EvalConfig, axis: str = "views", metric: str = "PA"
     def scorer_for(directory: Path) -> RecompositionScorer:
         return RecompositionScorer(SceneSpec.load(directory / "scene_spec.json"), geometry)
 
-    progress = {method: [room_progress(scan_dir(config.out, method, seed), scorer_for) for seed in config.seeds
-                         if (scan_dir(config.out, method, seed) / "report.json").exists()]
-                for method in config.methods}
+    return {method: [room_progress(scan_dir(config.out, method, seed), scorer_for) for seed in config.seeds
+                     if (scan_dir(config.out, method, seed) / "report.json").exists()]
+            for method in config.methods}
+
+
+def accuracy_curves(config: EvalConfig, axis: str = "views", metric: str = "PA", progress: Progress | None = None
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per method: a grid of ``axis`` (views 1..max_views, or DC metres 0..the longest scan in
+    1 m steps) and the mean over rooms of ``metric`` carried forward (a room that stopped keeps its
+    last value: no survivor bias). ``progress``: :func:`scans_progress` when already read."""
+    progress = scans_progress(config) if progress is None else progress
     if axis == "views":
         grid = np.arange(1, config.max_views + 1, dtype=float)
     else:
@@ -244,18 +254,19 @@ def accuracy_curves(config: EvalConfig, axis: str = "views", metric: str = "PA"
     return curves
 
 
-def curve_areas(config: EvalConfig) -> dict[str, dict[str, float]]:
+def curve_areas(config: EvalConfig, progress: Progress | None = None) -> dict[str, dict[str, float]]:
     """Per method, the normalised area under the carried-forward PA curves: the mean PA over views
     1..max_views (``PA_auc_views``) and over DC 0..the longest scan's metres (``PA_auc_DC``)."""
+    progress = scans_progress(config) if progress is None else progress
     areas: dict[str, dict[str, float]] = {}
     for axis in ("views", "DC"):
-        for method, (_, values) in accuracy_curves(config, axis).items():
+        for method, (_, values) in accuracy_curves(config, axis, progress=progress).items():
             areas.setdefault(method, {})[f"PA_auc_{axis}"] = float(np.mean(values))
     return areas
 
 
-def write_plots(config: EvalConfig, results: dict[str, Any]) -> list[Path]:
-    """``pa_vs_views.png`` and ``path_length.png`` in the output directory."""
+def write_plots(config: EvalConfig, results: dict[str, Any], progress: Progress | None = None) -> list[Path]:
+    """``pa_vs_views.png``, ``pa_vs_dc.png`` and ``path_length.png`` in the output directory."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -263,7 +274,7 @@ def write_plots(config: EvalConfig, results: dict[str, Any]) -> list[Path]:
 
     written = []
     for axis, label, name in (("views", "views", "pa_vs_views.png"), ("DC", "path length DC (m)", "pa_vs_dc.png")):
-        curves = accuracy_curves(config, axis)
+        curves = accuracy_curves(config, axis, progress=progress)
         if not curves:
             continue
         figure, axes = plt.subplots(figsize=(6, 4))
@@ -302,8 +313,9 @@ def evaluate(config: EvalConfig, on_scan: Callable[[str, int, dict | None], None
         from services.app.rescore import replay_ablations
 
         replay_ablations(out, config.seeds, ("ours", *RECOMPOSITION_ABLATIONS), config.catalog)
-    results = {**aggregate(config), "curve_areas": curve_areas(config)}
+    progress = scans_progress(config)
+    results = {**aggregate(config), "curve_areas": curve_areas(config, progress)}
     (out / "results.json").write_text(json.dumps(results, indent=1))
     write_markdown(results, out / "results.md")
-    write_plots(config, results)
+    write_plots(config, results, progress)
     return results
