@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 from bus_messages import receive  # tests/support, on sys.path via conftest
@@ -15,6 +16,24 @@ from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
 from services.fusion.localisation import LocalisationConfig
 from services.fusion.scene import FusionConfig, SceneFusion
+
+
+@contextmanager
+def _fusion_on_bus(tmp_path, restart: bool):
+    """A fusion service (no registration: these tests compare bytes across processes) under a launcher,
+    with a client publishing frames and views and subscribed to its states and health:
+    (stack, session, bus, frames publisher, views publisher)."""
+    services = {"fusion": {"checkpoint_dir": str(tmp_path), "localisation": {"enabled": False}}}
+    deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
+    with Stack(deployment, [ServiceSpec("fusion")], restart=restart) as stack:
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        bus = Bus(session, "r1", "s1")
+        bus.subscribe(keys.topic("r1", keys.FUSION_STATE), "state")
+        bus.subscribe(keys.health("fusion", "r1-0"), "health")
+        frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
+        views = Publisher(session, keys.topic("r1", keys.VIEW), "r1", "s1")
+        time.sleep(1.0)  # let the subscriptions propagate
+        yield stack, session, bus, frames, views
 
 
 def _latest(session, robot: str, timeout_s: float = 30.0) -> SceneState:
@@ -38,16 +57,7 @@ def test_frames_and_views_over_zenoh_give_scene_states_that_survive_sigkill(room
     scan = room_scans(0)
     # without registration: this compares bytes across two processes, which the registration's
     # floating-point work does not promise; its restore is checked bit for bit in test_checkpoint.py
-    services = {"fusion": {"checkpoint_dir": str(tmp_path), "localisation": {"enabled": False}}}
-    deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
-    with Stack(deployment, [ServiceSpec("fusion")], restart=True) as stack:
-        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
-        bus = Bus(session, "r1", "s1")
-        bus.subscribe(keys.topic("r1", keys.FUSION_STATE), "state")
-        bus.subscribe(keys.health("fusion", "r1-0"), "health")
-        frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
-        views = Publisher(session, keys.topic("r1", keys.VIEW), "r1", "s1")
-        time.sleep(1.0)  # let the subscriptions propagate
+    with _fusion_on_bus(tmp_path, restart=True) as (stack, session, bus, frames, views):
 
         def send_view(iteration: int, spoil_one: bool = False) -> None:
             messages = scan.messages(scan.views[iteration])
@@ -116,16 +126,7 @@ def test_a_view_whose_first_frames_never_came_is_refused_once_and_fused_when_sen
     frames. It republishes its latest state (the planner sends the goal again) instead of fusing a
     partial view; the view sent again in full is fused."""
     scan = room_scans(0)
-    services = {"fusion": {"checkpoint_dir": str(tmp_path), "localisation": {"enabled": False}}}
-    deployment = DeploymentConfig(robot="r1", scan="s1", services=services, health_period_s=0.3)
-    with Stack(deployment, [ServiceSpec("fusion")], restart=False) as stack:
-        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
-        bus = Bus(session, "r1", "s1")
-        bus.subscribe(keys.topic("r1", keys.FUSION_STATE), "state")
-        bus.subscribe(keys.health("fusion", "r1-0"), "health")
-        frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True)
-        views = Publisher(session, keys.topic("r1", keys.VIEW), "r1", "s1")
-        time.sleep(1.0)  # let the subscriptions propagate
+    with _fusion_on_bus(tmp_path, restart=False) as (stack, session, bus, frames, views):
 
         def send_view(iteration: int, skip_first: int = 0) -> None:
             seqs = [frames.put(message) for message in scan.messages(scan.views[iteration])]
