@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +66,23 @@ class SceneSpec:
             if obj.id == object_id:
                 return obj
         raise KeyError(object_id)
+
+    def moved(self, yaw: float, offset_xy: np.ndarray) -> SceneSpec:
+        """The same room turned by ``yaw`` (rad) about the world's z axis, then shifted by
+        ``offset_xy`` (2,): every object, the floor and the robot's start (z stays: the floor is at 0)."""
+        cosine, sine = math.cos(yaw), math.sin(yaw)
+        turn = np.array([[cosine, -sine], [sine, cosine]])
+        offset = np.asarray(offset_xy, dtype=np.float64).reshape(2)
+        half = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])  # (w, x, y, z) about z
+
+        def times(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # Hamilton product, (w, x, y, z)
+            return np.array([a[0] * b[0] - a[1:] @ b[1:], *(a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:]))])
+
+        objects = [replace(obj, translation=np.array([*(turn @ obj.translation[:2] + offset), obj.translation[2]]),
+                           rotation=times(half, obj.rotation)) for obj in self.objects]
+        start = turn @ [self.robot_start.x, self.robot_start.y] + offset
+        return replace(self, floor=self.floor @ turn.T + offset, objects=objects,
+                       robot_start=RobotStart(x=float(start[0]), y=float(start[1]), yaw=self.robot_start.yaw + yaw))
 
     def to_dict(self) -> dict[str, Any]:
         objects = []

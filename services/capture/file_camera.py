@@ -5,7 +5,9 @@ loop fuses one view per goal and a view is a spot the robot stopped at, so the r
 frames are thinned the same way: a frame starts a new view once the camera has moved
 ``view_translation_m`` or turned ``view_rotation_deg`` since the last view; the frames between
 are dropped (at 30 fps they add little but cost a fusion each). Poses come from the recording
-(ScanNet, a session of this project) or from a TUM odometry sidecar (recordings.trajectory);
+(ScanNet, a session of this project), from a TUM odometry sidecar (recordings.trajectory), or,
+for a RealSense recording without one, from its RGB-D frames alone (recordings.tracking: every
+frame is tracked, the tracked trajectory written as TUM when ``trajectory_out`` names a file);
 frames without a pose are skipped and counted. The camera reads one view ahead, so it knows
 when the view it hands out is the recording's last.
 """
@@ -14,18 +16,25 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from services.capture.recordings import RecordedFrame, RecordingError, open_recording
-from services.capture.recordings.trajectory import Trajectory, read_tum
+from services.capture.recordings.tracking import RGBDTracker, TrackingConfig
+from services.capture.recordings.trajectory import TUM_HEADER, Trajectory, read_tum, tum_line
 
 log = logging.getLogger(__name__)
 
 POSELESS_FORMATS = (".bag", ".db3")
-"""Recordings that carry no camera poses (a RealSense recording): they need an odometry sidecar."""
+"""Recordings that carry no camera poses (a RealSense recording): an odometry sidecar gives them,
+or tracking."""
+
+
+def tracks_frames(recording: str | Path, odometry: str) -> bool:
+    """Whether a recording's poses are tracked from its frames: a RealSense recording without odometry."""
+    return Path(recording).suffix.lower() in POSELESS_FORMATS and not odometry
 
 
 @dataclass
@@ -35,7 +44,12 @@ class FileCameraConfig:
     recording: str = ""
     """The recording: RealSense .bag/.db3, ScanNet .sens, or a session's recording.mcap."""
     odometry: str = ""
-    """TUM trajectory of the camera (docs/recordings.md); "": the poses the recording carries."""
+    """TUM trajectory of the camera (docs/recordings.md); "": the poses the recording carries, or
+    for a RealSense recording, poses tracked from its RGB-D frames."""
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    """RGB-D tracking of a recording without poses."""
+    trajectory_out: str = ""
+    """Write the tracked camera trajectory here (TUM), when the poses are tracked; "": nowhere."""
     pose_tolerance_s: float = 0.05
     """Largest gap between a frame's timestamp and the odometry pose it takes."""
     view_translation_m: float = 0.3
@@ -64,12 +78,15 @@ class FileCamera:
         if config.view_translation_m < 0 or config.view_rotation_deg < 0 or config.pose_tolerance_s < 0:
             raise ValueError("capture.file: view_translation_m, view_rotation_deg and pose_tolerance_s must be >= 0")
         path = Path(config.recording)
-        if path.suffix.lower() in POSELESS_FORMATS and not config.odometry:
-            raise RecordingError(
-                f"{path}: a RealSense recording carries no camera poses; give its odometry as a TUM "
-                "trajectory (capture.file.odometry, scan-file --odometry; docs/recordings.md)")
         self.config = config
         self.trajectory: Trajectory | None = read_tum(config.odometry) if config.odometry else None
+        self.tracker = RGBDTracker(config.tracking) if tracks_frames(path, config.odometry) else None
+        """Poses from the frames themselves (a RealSense recording without odometry)."""
+        self._tracked = None
+        if self.tracker is not None and config.trajectory_out:
+            Path(config.trajectory_out).parent.mkdir(parents=True, exist_ok=True)
+            self._tracked = open(config.trajectory_out, "w")  # noqa: SIM115 (open for the recording's life)
+            self._tracked.write(TUM_HEADER + "\n")
         self.recording = open_recording(path)
         self.frames_read = 0
         self.poseless_frames = 0
@@ -77,7 +94,8 @@ class FileCamera:
         self._views = self._select_views()
         self._ahead: RecordedFrame | None = next(self._views, None)
         if self._ahead is None:
-            raise RecordingError(f"{path}: no frame with a camera pose")
+            raise RecordingError(f"{path}: no frame with a camera pose"
+                                 + (f" ({self._lost_why()})" if self.tracker is not None else ""))
 
     def _posed(self) -> Iterator[RecordedFrame]:
         in_a_row = 0
@@ -85,17 +103,27 @@ class FileCamera:
             self.frames_read += 1
             if self.trajectory is not None:
                 frame.T_world_cam = self.trajectory.pose_at(frame.timestamp_s, self.config.pose_tolerance_s)
+            elif self.tracker is not None:
+                frame.T_world_cam = self.tracker.track(frame)
             if frame.T_world_cam is None:
                 self.poseless_frames += 1
                 in_a_row += 1
                 if in_a_row >= self.config.max_poseless_frames:
-                    raise RecordingError(
-                        f"{self.config.recording}: {in_a_row} frames in a row without a pose (frame "
-                        f"{self.frames_read - 1}, t = {frame.timestamp_s:.3f} s); does the odometry cover the "
-                        "recording's clock?")
+                    raise RecordingError(f"{self.config.recording}: {in_a_row} frames in a row without a pose (frame "
+                                         f"{self.frames_read - 1}, t = {frame.timestamp_s:.3f} s); {self._lost_why()}")
                 continue
             in_a_row = 0
+            if self._tracked is not None:
+                self._tracked.write(tum_line(frame.timestamp_s, frame.T_world_cam) + "\n")
+                self._tracked.flush()
             yield frame
+
+    def _lost_why(self) -> str:
+        if self.tracker is None:
+            return "does the odometry cover the recording's clock?"
+        if not self.tracker.started:
+            return "tracking needs a view of the floor to start (docs/recordings.md)"
+        return "RGB-D tracking lost the camera (moving too fast, or too little depth in view)"
 
     def _select_views(self) -> Iterator[RecordedFrame]:
         last: np.ndarray | None = None
@@ -118,8 +146,9 @@ class FileCamera:
         frame, self._ahead = self._ahead, next(self._views, None)
         self.views += 1
         if self._ahead is None:
-            log.info("%s: last view (%d of %d frames read, %d without a pose)", self.config.recording,
-                     self.views, self.frames_read, self.poseless_frames)
+            log.info("%s: last view (%d of %d frames read, %d without a pose)%s", self.config.recording,
+                     self.views, self.frames_read, self.poseless_frames,
+                     f"; tracking {self.tracker.counts}" if self.tracker is not None else "")
         return frame
 
     def skip(self, views: int) -> None:
@@ -130,3 +159,5 @@ class FileCamera:
     def close(self) -> None:
         self._views.close()
         self.recording.close()
+        if self._tracked is not None:
+            self._tracked.close()

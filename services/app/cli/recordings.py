@@ -12,7 +12,7 @@ import typer
 sim_app = typer.Typer(no_args_is_help=True, help="The simulator as a sensor: recordings of simulated scans, or a "
                       "ROS 2 robot.")
 
-FIGURES = ("CA", "PA", "PE", "GE", "n_gt", "n_pred", "views", "wall_s")
+FIGURES = ("CA", "PA", "PE", "GE", "ATE_m", "n_gt", "n_pred", "views", "wall_s")
 """The report's figures printed on the last line."""
 
 
@@ -25,12 +25,20 @@ def scan_file(recording: Annotated[Path, typer.Argument(help="RealSense .bag/.db
                                                              "recording.mcap.", exists=True, dir_okay=False)],
               out: Annotated[Path, typer.Option(help="Output directory.")] = Path("out/scan-file"),
               odometry: Annotated[Path | None, typer.Option(help="TUM trajectory of the camera (t tx ty tz qx qy qz "
-                                                                 "qw); a RealSense recording needs one.",
+                                                                 "qw); without one a RealSense recording is tracked "
+                                                                 "from its frames.",
                                                             exists=True, dir_okay=False)] = None,
               scene: Annotated[Path | None, typer.Option(help="SceneSpec of the recorded room: score against it "
                                                               "into report.json.", exists=True, dir_okay=False)] = None,
+              truth: Annotated[Path | None, typer.Option(help="True camera trajectory (TUM; sim record's .truth.tum), "
+                                                              "for scoring only: ATE, and where a tracked "
+                                                              "recording lies in the SceneSpec's world.",
+                                                         exists=True, dir_okay=False)] = None,
               catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
               segmentation: Annotated[str, typer.Option(help="Segmentation preset: learned or classical.")] = "learned",
+              camera_motion: Annotated[str, typer.Option(help="Tracking a recording without odometry: how the camera "
+                                                              "moved, rigid (hand-held) or level (on a base: fixed "
+                                                              "height, no roll).")] = "rigid",
               view_translation_m: Annotated[float, typer.Option(min=0.0, help="A new view once the camera moved "
                                                                               "this far...")] = 0.3,
               view_rotation_deg: Annotated[float, typer.Option(min=0.0, help="... or turned this much.")] = 20.0,
@@ -43,12 +51,16 @@ def scan_file(recording: Annotated[Path, typer.Argument(help="RealSense .bag/.db
     from services.app.scan_file import ScanFileConfig, run_scan_file
     from services.capture.file_camera import FileCameraConfig
     from services.capture.recordings import RecordingError
+    from services.capture.recordings.tracking import MOTIONS, TrackingConfig
 
+    if camera_motion not in MOTIONS:
+        raise typer.BadParameter(f"--camera-motion: expected one of {', '.join(MOTIONS)}, got {camera_motion!r}")
     console = Console(stderr=True)
-    config = ScanFileConfig(recording=recording, out=out, odometry=odometry, scene=scene, catalog=catalog,
+    config = ScanFileConfig(recording=recording, out=out, odometry=odometry, scene=scene, truth=truth, catalog=catalog,
                             segmentation=segmentation, max_views=max_views, timeout_s=timeout_s,
                             camera=FileCameraConfig(view_translation_m=view_translation_m,
-                                                    view_rotation_deg=view_rotation_deg))
+                                                    view_rotation_deg=view_rotation_deg,
+                                                    tracking=TrackingConfig(motion=camera_motion)))
     report = run_live("scan-file", lambda on_progress: run_scan_file(config, on_progress=on_progress),
                       errors=(RecordingError,))
     console.print(_summary(report))
@@ -64,21 +76,30 @@ def record(out: Annotated[Path, typer.Option(help="The RealSense recording to wr
            odometry_out: Annotated[Path | None, typer.Option(help="The TUM odometry sidecar (default: OUT with "
                                                                   "suffix .tum).")] = None,
            max_views: Annotated[int, typer.Option(min=1, help="View budget of the scan.")] = 40,
+           sweep: Annotated[bool, typer.Option(help="Write a hand-held video along the scan's camera path (a frame "
+                                                    "every --sweep-step-m / --sweep-step-deg) instead of the "
+                                                    "scan's own frames: what scan-file tracks without odometry.")] = False,
+           sweep_step_m: Annotated[float, typer.Option(min=0.001, help="Sweep: most travel between frames, m.")] = 0.1,
+           sweep_step_deg: Annotated[float, typer.Option(min=0.01, help="Sweep: most turn between frames, "
+                                                                        "degrees.")] = 5.0,
            renderer: Annotated[str, typer.Option(help="pybullet (lit RGB) or raycast (faster).")] = "pybullet",
            catalog: Annotated[Path | None, typer.Option(help="Catalog root (default: the cache dir).")] = None,
            timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0) -> None:
     """Scan a simulated room (an `ours` demo) and write its views as a RealSense recording + odometry."""
     from services.app.cli.live_scan import run_live
     from services.app.scan import DemoConfig
-    from services.app.sim_record import record_session
+    from services.app.sim_record import Sweep, record_session
 
     if (seed is None) == (scene is None):
         raise typer.BadParameter("give exactly one of --seed and --scene")
     demo_out = out.with_name(out.stem + "-demo")
     demo = DemoConfig(out=demo_out, seed=seed or 0, scene=scene, max_views=max_views, renderer=renderer,
                       catalog=catalog, timeout_s=timeout_s)
-    result = run_live("sim record", lambda on_progress: record_session(demo, out, odometry_out, progress=on_progress))
-    typer.echo(f"{result.frames} frames -> {result.recording} (odometry {result.odometry}); "
+    swept = Sweep(step_m=sweep_step_m, step_deg=sweep_step_deg) if sweep else None
+    result = run_live("sim record", lambda on_progress: record_session(demo, out, odometry_out, progress=on_progress,
+                                                                       sweep=swept))
+    typer.echo(f"{result.frames} frames -> {result.recording} (odometry {result.odometry}, true poses "
+               f"{result.truth}); "
                f"the demo scan's outputs and report.json in {demo_out}/")
     typer.echo(json.dumps({k: result.demo[k] for k in FIGURES if k in result.demo}))
 

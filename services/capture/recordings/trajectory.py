@@ -79,10 +79,18 @@ def read_tum(path: Path | str) -> Trajectory:
     return Trajectory(times_s=times_s[order], poses=np.array(poses)[order])
 
 
+TUM_HEADER = "# timestamp tx ty tz qx qy qz qw  (T_world_cam, OpenCV camera axes, world z up)"
+
+
+def tum_line(time_s: float, pose: np.ndarray) -> str:
+    """One TUM line of ``pose`` (4, 4) at ``time_s``."""
+    pose = np.asarray(pose, dtype=np.float64)
+    w, x, y, z = matrix_to_quat(pose[:3, :3])
+    return " ".join(f"{v:.9f}" for v in (float(time_s), *pose[:3, 3], x, y, z, w))
+
+
 def write_tum(path: Path | str, times_s: np.ndarray, poses: np.ndarray) -> None:
     """Write ``poses`` (N, 4, 4) at ``times_s`` (N,) as a TUM trajectory."""
-    lines = ["# timestamp tx ty tz qx qy qz qw  (T_world_cam, OpenCV camera axes, world z up)"]
-    for time_s, pose in zip(np.asarray(times_s, dtype=np.float64), np.asarray(poses, dtype=np.float64), strict=True):
-        w, x, y, z = matrix_to_quat(pose[:3, :3])
-        lines.append(" ".join(f"{v:.9f}" for v in (time_s, *pose[:3, 3], x, y, z, w)))
+    lines = [TUM_HEADER, *(tum_line(t, pose) for t, pose in zip(np.asarray(times_s, dtype=np.float64), poses,
+                                                               strict=True))]
     Path(path).write_text("\n".join(lines) + "\n")

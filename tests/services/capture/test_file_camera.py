@@ -103,7 +103,7 @@ def test_a_sidecar_gives_the_poses_and_frames_outside_it_are_skipped(tmp_path):
 
 def test_recordings_that_cannot_play_are_clear_errors(tmp_path):
     (tmp_path / "cam.db3").write_bytes(b"not really")
-    with pytest.raises(RecordingError, match="carries no camera poses"):
+    with pytest.raises(RecordingError, match="not a readable RealSense recording"):
         FileCamera(FileCameraConfig(recording=str(tmp_path / "cam.db3")))
     (tmp_path / "x.mcap").write_bytes(b"\x00" * 64)
     with pytest.raises(RecordingError, match="not an MCAP file"):
