@@ -97,6 +97,13 @@ class TrackingConfig:
     floor_correction_tilt_deg: float = 5.0
     """A keyframe's floor fit tilted more than this from z is not trusted, degrees."""
 
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ValueError(f"tracking.motion: expected one of {MOTIONS}, got {self.motion!r}")
+        if not self.reach_m or len(self.reach_m) != len(self.iterations):
+            raise ValueError(f"tracking: reach_m and iterations need one entry per round, got {len(self.reach_m)} "
+                             f"and {len(self.iterations)}")
+
 
 def rotation_deg(T: np.ndarray) -> float:
     """Angle of the rotation part of ``T`` (4, 4), degrees."""
@@ -256,8 +263,6 @@ class RGBDTracker:
 
     def __init__(self, config: TrackingConfig | None = None, seed: int = 0):
         self.config = config or TrackingConfig()
-        if self.config.motion not in MOTIONS:
-            raise ValueError(f"tracking.motion: expected one of {MOTIONS}, got {self.config.motion!r}")
         self.rng = np.random.default_rng(seed)
         self.key_vertices: np.ndarray | None = None
         """The last keyframe's vertex map (H, W, 3)."""

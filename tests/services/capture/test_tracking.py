@@ -173,6 +173,8 @@ def test_a_recording_without_odometry_is_tracked_by_the_file_camera(walk, tmp_pa
         FileCamera(FileCameraConfig(recording=str(blank)))
 
 
-def test_an_unknown_motion_model_is_refused():
+def test_a_tracking_config_that_cannot_work_is_refused():
     with pytest.raises(ValueError, match="tracking.motion"):
-        RGBDTracker(TrackingConfig(motion="flying"))
+        TrackingConfig(motion="flying")
+    with pytest.raises(ValueError, match="one entry per round"):
+        TrackingConfig(reach_m=(0.1, 0.05), iterations=(10,))
