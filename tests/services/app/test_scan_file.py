@@ -121,3 +121,19 @@ def test_a_room_moved_by_a_turn_and_a_shift():
     back = moved.moved(-np.pi / 2, np.array([0.0, 10.0]))
     np.testing.assert_allclose(back.objects[0].translation, spec.objects[0].translation, atol=1e-12)
     np.testing.assert_allclose(back.floor, spec.floor, atol=1e-12)
+
+
+@pytest.mark.slow  # a scan and a tracked replay; `make test-all` runs it
+@pytest.mark.timeout(900)
+def test_a_swept_recording_without_odometry_is_tracked_through_the_stack(tiny_catalog, tmp_path):
+    demo = DemoConfig(out=tmp_path / "demo", seed=5, max_views=3, renderer="raycast", catalog=tiny_catalog.root,
+                      timeout_s=600)
+    recorded = record_session(demo, tmp_path / "sweep.db3", sweep=Sweep(step_m=0.1, step_deg=5.0))
+    truth = read_truth(tmp_path / "demo" / "sim_truth.jsonl")
+    assert recorded.frames > len(truth)  # the sweep renders between the scan's frames
+    report = run_scan_file(ScanFileConfig(recording=recorded.recording, scene=tmp_path / "demo" / "scene_spec.json",
+                                          truth=recorded.truth, out=tmp_path / "tracked", catalog=tiny_catalog.root,
+                                          timeout_s=600))
+    assert report["poses"] == "tracked" and report["done_reason"] == "the recording ended"
+    assert (tmp_path / "tracked" / "tracked.tum").exists() and report["ATE_views"] > 0
+    assert report["ATE_m"] < 0.1, report["ATE_m"]
