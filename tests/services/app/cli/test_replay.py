@@ -41,10 +41,15 @@ def test_replay_publishes_onto_the_given_router(tmp_path, router, client):
     assert received == payloads
 
 
+def _said(output: str) -> str:
+    """What a CLI error box says, its frame and line wraps (the terminal's width) taken out."""
+    return " ".join(output.replace("│", " ").split())
+
+
 def test_replay_refuses_what_it_cannot_replay(tmp_path):
     text = tmp_path / "notes.mcap"
     text.write_text("not a recording")
     result = CliRunner().invoke(app, ["replay", str(text), "--connect", "tcp/127.0.0.1:9"])
-    assert result.exit_code == 2 and "not an MCAP file" in result.output
+    assert result.exit_code == 2 and "not an MCAP file" in _said(result.output), result.output
     result = CliRunner().invoke(app, ["replay", str(text), "--speed", "0"])
-    assert result.exit_code == 2 and "speed > 0" in result.output
+    assert result.exit_code == 2 and "speed > 0" in _said(result.output), result.output
