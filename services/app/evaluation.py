@@ -25,7 +25,7 @@ from services.app.scan import DemoConfig, run_demo
 
 log = logging.getLogger(__name__)
 
-ONLINE = ("ours", "classical", "coverage", "frontier")
+ONLINE = ("ours", "classical", "coverage", "frontier", "random")
 """Table 2: online methods (paper §6.4)."""
 RECOMPOSITION_ABLATIONS = ("no-layout", "no-pose-weight", "no-opt", "no-geo")
 """Table 3: recomposition ablations, replayed on the ``ours`` scans (paper §6.5)."""

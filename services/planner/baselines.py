@@ -10,8 +10,12 @@
   floor area it would newly see (2D rays in the horizontal field of view, stopped by obstacles,
   each sample weighted by the area r·dθ·dr it stands for); the view with the most gain per travel
   cost is chosen, and the scan ends when no view gains ``min_gain_m2``.
+- ``random``: a random reachable view, the floor under every curve: a position drawn uniformly
+  from the reachable cells (on the coverage lattice) with a heading drawn uniformly, the first
+  draw with a path; seeded by the config's seed and the number of views so far, so a restarted
+  planner draws the same. The scan ends, like the others', when no frontier is left.
 
-Neither uses heat: their candidates carry heat 0 in the Interest message.
+None uses heat: their candidates carry heat 0 in the Interest message.
 """
 
 from __future__ import annotations
@@ -132,4 +136,33 @@ def coverage_nbv(inputs: PlanningInput, config: NBVConfig) -> Decision:
     decision.chosen, decision.goal = first_with_path(list(range(len(goals))), goals, navigator)
     if decision.goal is None:
         decision.done_reason, decision.blocked = "no reachable coverage view", True
+    return decision
+
+
+def random_nbv(inputs: PlanningInput, config: NBVConfig) -> Decision:
+    """A random reachable view (uniform position on the reachable lattice, uniform heading)."""
+    navigator, settings = inputs.navigator, config.random_baseline
+    if not any(f.size_m >= config.frontier_baseline.min_size_m for f in inputs.frontiers):
+        return Decision(done_reason="no frontier left")
+    stride = max(1, int(round(config.coverage.position_step_m / navigator.frame.resolution)))
+    lattice = np.argwhere(navigator.reachable_cells())
+    lattice = lattice[(lattice[:, 0] % stride == 0) & (lattice[:, 1] % stride == 0)]
+    positions = navigator.frame.to_world(lattice)
+    positions = positions[navigator.reachable(positions)]
+    if len(positions) == 0:
+        return Decision(done_reason="no reachable view position", blocked=True)
+    views_so_far = len(inputs.looked_at) + len(inputs.looked_around)
+    rng = np.random.default_rng([settings.seed, views_so_far])
+    picks = rng.choice(len(positions), size=min(settings.max_draws, len(positions)), replace=False)
+    headings = rng.uniform(-math.pi, math.pi, len(picks))
+    decision = Decision()
+    goals = []
+    for index, heading in zip(picks, headings, strict=True):
+        xy = positions[index]
+        decision.candidates.append(view_candidate(xy, heading, config.camera.pitch, 0.0, float(navigator.cost_at(xy)[0])))
+        focus = xy + config.viewpoint.circle_radius_m * np.array([math.cos(heading), math.sin(heading)])
+        goals.append((xy, float(heading), "random", focus))
+    decision.chosen, decision.goal = first_with_path(list(range(len(goals))), goals, navigator)
+    if decision.goal is None:
+        decision.done_reason, decision.blocked = "no reachable random view", True
     return decision

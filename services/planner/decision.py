@@ -54,6 +54,16 @@ class CoverageConfig:
 
 
 @dataclass
+class RandomBaselineConfig:
+    """Random reachable views (positions on the coverage lattice, uniform headings)."""
+
+    seed: int = 0
+    """Seeds the draws, with the number of views so far."""
+    max_draws: int = 16
+    """Views drawn per step; the first with a path is taken."""
+
+
+@dataclass
 class LookAroundConfig:
     """Turning in place with the camera tilted down, when the views wanted cannot be reached yet."""
 
@@ -79,6 +89,7 @@ class NBVConfig:
     did not go away), metres — our guard against re-choosing an unobservable frontier."""
     frontier_baseline: FrontierBaselineConfig = field(default_factory=FrontierBaselineConfig)
     coverage: CoverageConfig = field(default_factory=CoverageConfig)
+    random_baseline: RandomBaselineConfig = field(default_factory=RandomBaselineConfig)
     look_around: LookAroundConfig = field(default_factory=LookAroundConfig)
 
 

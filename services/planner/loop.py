@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from common.messages import Interest, NavGoal, NavStatus, Recomposition, ScanDone, SceneState
-from services.planner.baselines import coverage_nbv, frontier_nbv
+from services.planner.baselines import coverage_nbv, frontier_nbv, random_nbv
 from services.planner.decision import Decision, NBVConfig, PlanningInput
 from services.planner.frontiers import extract_frontiers
 from services.planner.interest import InterestConfig, scene_interest
@@ -39,6 +39,7 @@ STRATEGIES: dict[str, Callable[[PlanningInput, NBVConfig], Decision]] = {
     "relation": relation_aware_nbv,
     "frontier": frontier_nbv,
     "coverage": coverage_nbv,
+    "random": random_nbv,
     "recording": recorded_next_view,
 }
 """Method.nbv -> next-best-view strategy."""

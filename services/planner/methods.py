@@ -17,7 +17,8 @@ class Method:
 
     nbv: str = "relation"
     """Next-best-view strategy: "relation" (paper §5), "frontier" (explore_lite-style),
-    "coverage" (AsyncScan-style) or "recording" (none: a recording's views in order, scan-file)."""
+    "coverage" (AsyncScan-style), "random" (random reachable views) or "recording" (none: a
+    recording's views in order, scan-file)."""
     pose_preset: str = ""
     """Preset of pose requests."""
     relate_preset: str = ""
@@ -46,6 +47,7 @@ METHODS: dict[str, Method] = {
     "classical": CLASSICAL,
     "frontier": replace(OURS, nbv="frontier", object_points=False, relation_points=False),
     "coverage": replace(OURS, nbv="coverage", object_points=False, relation_points=False, dense_fusion=True),
+    "random": replace(OURS, nbv="random", object_points=False, relation_points=False),
     "no-layout": replace(OURS, layout_in_relate=False),
     "no-pose-weight": replace(OURS, pose_preset="no-pose-weight"),
     "no-opt": replace(OURS, relate=False, relation_points=False),

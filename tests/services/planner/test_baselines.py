@@ -93,3 +93,27 @@ def test_coverage_goes_where_unknown_floor_is_and_stops_when_none_is_left():
     assert decision.candidates and all(c.heat == 0.0 for c in decision.candidates)
     done = coverage_nbv(_inputs(room_grid(8.0, 4.0)), NBVConfig())
     assert done.goal is None and done.done_reason == "no unknown area left in view"
+
+
+def test_random_views_are_reachable_seeded_and_end_with_the_frontiers():
+    from services.planner.baselines import random_nbv
+
+    grid = room_grid(8.0, 4.0, known=lambda xy: xy[:, 0] < 4.0)
+    first = random_nbv(_inputs(grid), NBVConfig())
+    assert first.goal is not None and first.goal.reason == "random" and first.goal.path.reachable
+    navigator = _inputs(grid).navigator
+    cell = navigator.frame.to_cell(np.array([first.goal.target.x, first.goal.target.y]))
+    assert navigator.traversable[cell[0], cell[1]]
+    again = random_nbv(_inputs(grid), NBVConfig())  # the same step draws the same view...
+    assert (again.goal.target.x, again.goal.target.y, again.goal.target.yaw) == \
+        (first.goal.target.x, first.goal.target.y, first.goal.target.yaw)
+    later = [random_nbv(_inputs(grid, looked_at=np.zeros((k, 2))), NBVConfig()).goal for k in range(1, 6)]
+    targets = {(round(g.target.x, 3), round(g.target.y, 3), round(g.target.yaw, 3)) for g in later}
+    assert len(targets) == 5  # ...later steps draw others
+    reseeded = NBVConfig()
+    reseeded.random_baseline.seed = 1
+    other = random_nbv(_inputs(grid), reseeded).goal
+    assert (other.target.x, other.target.y, other.target.yaw) != (first.goal.target.x, first.goal.target.y,
+                                                                  first.goal.target.yaw)
+    done = random_nbv(_inputs(room_grid(4.0, 4.0)), NBVConfig())
+    assert done.goal is None and done.done_reason == "no frontier left"
