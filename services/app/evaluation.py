@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from services.app.scan import DemoConfig, run_demo
+from services.planner.methods import NBV_ABLATIONS
 
 log = logging.getLogger(__name__)
 
@@ -29,8 +30,6 @@ ONLINE = ("ours", "classical", "coverage", "frontier", "random")
 """Table 2: online methods (paper §6.4)."""
 RECOMPOSITION_ABLATIONS = ("no-layout", "no-pose-weight", "no-opt", "no-geo")
 """Table 3: recomposition ablations, replayed on the ``ours`` scans (paper §6.5)."""
-NBV_ABLATIONS = ("no-object-points", "no-relation-points", "explicit-relations")
-"""Table 4: NBV ablations, real scans (paper §6.5)."""
 
 TABLE2 = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "ARE_deg")
 TABLE3 = ("CA", "PA", "TE", "RE", "SE", "GE")
@@ -180,6 +179,14 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
         text += ["| " + " | ".join([method, *(f"{areas[key]:.3f}" if key in areas else "–"
                                                for key in ("PA_auc_views", "PA_auc_DC"))]) + " |"
                  for method, areas in results["curve_areas"].items()] + [""]
+    if results.get("counterfactual_nbv"):
+        counterfactual = results["counterfactual_nbv"]
+        text += [f"### NBV ablations, counterfactually (on the {counterfactual['states']} states of the "
+                 f"{counterfactual['rooms']} ours scans; ours replayed its own goal on {counterfactual['replayed']})", "",
+                 "| ablation | chose another view: share of states | per room, mean ± std |", "|---|---|---|"]
+        text += [f"| {method} | {counterfactual[method]['share']:.3f} | {counterfactual[method]['mean']:.3f} ± "
+                 f"{counterfactual[method]['std']:.3f} |" for method in NBV_ABLATIONS
+                 if counterfactual.get(method, {}).get("share") is not None] + [""]
     if results["failures"]:
         text.append("Failed scans (see failure.txt in each): " + ", ".join(results["failures"]) + "\n")
     path.write_text("\n".join(text))
@@ -304,6 +311,42 @@ def write_plots(config: EvalConfig, results: dict[str, Any], progress: Progress 
     return written
 
 
+def counterfactual_nbv(config: EvalConfig) -> dict[str, Any]:
+    """Per NBV ablation, how often it would have chosen another view than ``ours`` on the states
+    of the ``ours`` scans (services.planner.counterfactual): pooled over every state (``share``)
+    and per room (mean ± std), each room's replay kept in ``OUT/counterfactual/seed-<n>.json``."""
+    from common.catalog import Catalog
+    from services.planner.counterfactual import replay_counterfactuals
+    from services.planner.loop import ScanLoopConfig
+    from services.planner.service import catalog_samples
+    from sim.catalog import open_catalog
+
+    loop = ScanLoopConfig(max_views=config.max_views)  # as the scans' planner ran
+    samples = None
+    rooms = []
+    for seed in config.seeds:
+        recording = scan_dir(config.out, "ours", seed) / "recording.mcap"
+        target = Path(config.out) / "counterfactual" / f"seed-{seed}.json"
+        if not target.exists() and recording.exists():
+            if samples is None:
+                samples = catalog_samples(Catalog.load(open_catalog(config.catalog).root), loop.interest.objects.cad_samples)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_text(json.dumps(replay_counterfactuals(recording, samples, config=loop).to_dict(), indent=1))
+        if target.exists():
+            rooms.append(json.loads(target.read_text()))
+    if not rooms:
+        return {}
+    states = sum(room["states"] for room in rooms)
+    summary: dict[str, Any] = {"rooms": len(rooms), "states": states,
+                               "replayed": sum(room["replayed"] for room in rooms)}
+    for method in NBV_ABLATIONS:
+        shares = [room["share_different"][method] for room in rooms if room["share_different"].get(method) is not None]
+        summary[method] = {"share": sum(room["different"][method] for room in rooms) / states if states else None,
+                           "mean": float(np.mean(shares)) if shares else None,
+                           "std": float(np.std(shares)) if shares else None}
+    return summary
+
+
 def evaluate(config: EvalConfig, on_scan: Callable[[str, int, dict | None], None] | None = None) -> dict[str, Any]:
     """Scan, replay, aggregate, write results.json, results.md and the plots."""
     out = Path(config.out)
@@ -315,6 +358,8 @@ def evaluate(config: EvalConfig, on_scan: Callable[[str, int, dict | None], None
         replay_ablations(out, config.seeds, ("ours", *RECOMPOSITION_ABLATIONS), config.catalog)
     progress = scans_progress(config)
     results = {**aggregate(config), "curve_areas": curve_areas(config, progress)}
+    if "ours" in config.methods:
+        results["counterfactual_nbv"] = counterfactual_nbv(config)
     (out / "results.json").write_text(json.dumps(results, indent=1))
     write_markdown(results, out / "results.md")
     write_plots(config, results, progress)

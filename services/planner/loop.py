@@ -78,6 +78,12 @@ class LoopStep:
     failures: list[str]
 
 
+def decide(planning: PlanningInput, strategy: Callable[[PlanningInput, NBVConfig], Decision],
+           config: NBVConfig) -> Decision:
+    """The strategy's decision on ``planning``, a look-around in its place when it is blocked."""
+    return look_around(planning, strategy(planning, config), config)
+
+
 def interest_message(iteration: int, planning: PlanningInput, decision: Decision) -> Interest:
     """The Interest message of a planning step."""
     interest = planning.interest
@@ -158,23 +164,30 @@ class ScanLoop:
         self.last_iteration = state.iteration
         step = self.recomposer.update(state)
         planning_started, planning_cpu = time.perf_counter(), time.thread_time()
-        navigator = Navigator(state.grid, state.robot_pose, self.navigation,
-                              np.array(self.failed_targets).reshape(-1, 2), np.array(self.blocked_points).reshape(-1, 2))
-        frontiers = extract_frontiers(state.grid.cells, navigator.frame, self.config.interest.frontier)
-        interest = scene_interest(state, step.recomposition, frontiers, self.method, self.config.interest,
-                                  self.surface_samples, self.object_points)
-        planning = PlanningInput(navigator=navigator, floor_z=state.layout.floor_z, frontiers=frontiers,
-                                 interest=interest, looked_at=np.array(self.looked_at).reshape(-1, 2),
-                                 looked_around=np.array(self.looked_around).reshape(-1, 3))
-        decision = look_around(planning, self.strategy(planning, self.config.nbv), self.config.nbv)
-        goal, done = self._next(state, decision)
+        planning, decision = self.plan(state, step.recomposition)
+        goal, done = self.next_goal(state, decision)
         finished, finished_cpu = time.perf_counter(), time.thread_time()
         return LoopStep(recomposition=step.recomposition, interest=interest_message(state.iteration, planning, decision),
                         goal=goal, done=done, expert_s=step.expert_s,
                         own_s=(finished - started) - step.expert_s, nbv_s=finished - planning_started,
                         nbv_cpu_s=finished_cpu - planning_cpu, failures=step.failures)
 
-    def _next(self, state: SceneState, decision: Decision) -> tuple[NavGoal | None, ScanDone | None]:
+    def plan(self, state: SceneState, recomposition: Recomposition) -> tuple[PlanningInput, Decision]:
+        """The planning step of ``state`` and its ``recomposition``: what the strategy sees (this
+        scan's history included) and what it decides. Changes nothing but the object-point cache."""
+        navigator = Navigator(state.grid, state.robot_pose, self.navigation,
+                              np.array(self.failed_targets).reshape(-1, 2), np.array(self.blocked_points).reshape(-1, 2))
+        frontiers = extract_frontiers(state.grid.cells, navigator.frame, self.config.interest.frontier)
+        interest = scene_interest(state, recomposition, frontiers, self.method, self.config.interest,
+                                  self.surface_samples, self.object_points)
+        planning = PlanningInput(navigator=navigator, floor_z=state.layout.floor_z, frontiers=frontiers,
+                                 interest=interest, looked_at=np.array(self.looked_at).reshape(-1, 2),
+                                 looked_around=np.array(self.looked_around).reshape(-1, 3))
+        return planning, decide(planning, self.strategy, self.config.nbv)
+
+    def next_goal(self, state: SceneState, decision: Decision) -> tuple[NavGoal | None, ScanDone | None]:
+        """The NavGoal of ``decision`` on ``state`` (remembered in the scan's history), or the
+        ScanDone that ends the scan."""
         views = state.iteration + 1
         if self.last_view is not None and state.iteration >= self.last_view:
             self.done = ScanDone(iterations=views, reason="the recording ended")

@@ -60,6 +60,10 @@ METHODS: dict[str, Method] = {
 """Method name (``--method``) -> preset."""
 
 
+NBV_ABLATIONS = ("no-object-points", "no-relation-points", "explicit-relations")
+"""The ablations of the next-best view's interest points (paper Table 4)."""
+
+
 def method_named(name: str) -> Method:
     """The method called ``name`` (ValueError listing the known ones)."""
     if name not in METHODS:

@@ -37,6 +37,17 @@ def test_short_demo_writes_every_output_with_valid_metrics(tiny_catalog, tmp_pat
     scene = trimesh.load(tmp_path / "scene.glb")
     assert len([n for n in scene.graph.nodes_geometry if n.startswith("object_")]) == len(recomposition["objects"])
     assert set(report["peak_rss_mb"]) >= {"capture", "fusion", "planner", "recorder"}
+    # the planning step replayed on the recorded states chooses the very goals the scan sent
+    from common.catalog import Catalog
+    from services.planner.counterfactual import replay_counterfactuals
+    from services.planner.loop import ScanLoopConfig
+    from services.planner.service import catalog_samples
+
+    loop = ScanLoopConfig(max_views=3)
+    samples = catalog_samples(Catalog.load(tiny_catalog.root), loop.interest.objects.cad_samples)
+    replayed = replay_counterfactuals(tmp_path / "recording.mcap", samples, config=loop)
+    assert replayed.states == report["views"] and replayed.replayed == replayed.states
+    assert set(replayed.different) == {"no-object-points", "no-relation-points", "explicit-relations"}
 
 
 @pytest.mark.slow  # two demos; `make test-all` runs it (CI keeps under 20 minutes)
