@@ -266,6 +266,9 @@ class PlacedObject:
     """Multiplies the canonical extents."""
     obb: OBB = field(default_factory=OBB)
     """The refined box the model was fitted to."""
+    estimate: OBB | None = None
+    """The pose expert's box, before the relation-guided optimisation; None outside a Recomposition
+    (a retrieval's reply) and in one recorded before v2."""
     score: float = 0.0
     """Retrieval score of the chosen model, higher is better."""
     candidates: list[Candidate] = field(default_factory=list)
@@ -287,6 +290,9 @@ class Relations:
 @message
 class Recomposition(Message):
     """The CAD scene after view ``iteration``."""
+
+    VERSION: ClassVar[int] = 2
+    """v2 added ``PlacedObject.estimate``."""
 
     iteration: int = bounded(0, 0, MAX_COUNTER)
     """The scene state it was made from."""

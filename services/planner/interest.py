@@ -37,8 +37,10 @@ class InterestConfig:
 
 
 def relation_interest(recomposition: Recomposition, method: Method, config: RelationPointConfig) -> np.ndarray:
-    """Relation points (R, 3) of a recomposition."""
-    boxes = {placed.id: placed.obb for placed in recomposition.objects}
+    """Relation points (R, 3) of a recomposition, on the boxes ``config.boxes`` names (the refined
+    ones where a recomposition carries no estimate: one recorded before v2)."""
+    boxes = {placed.id: placed.estimate if config.boxes == "estimate" and placed.estimate is not None
+             else placed.obb for placed in recomposition.objects}
     if method.explicit_relations:
         ids, correlation = explicit_correlation(boxes)
     else:

@@ -148,7 +148,9 @@ class Recomposer:
         self._pose(state, step)
         boxes = self._relate(state, step)
         self._retrieve(current, boxes, step)
-        step.recomposition.objects = [self.placements[i][2] for i in current if i in self.placements]
+        step.recomposition.objects = [replace(self.placements[i][2], estimate=self.poses[i][1].obb if i in self.poses
+                                              else self.placements[i][2].obb)
+                                      for i in current if i in self.placements]
         step.recomposition.relations = self.relations
         return step
 

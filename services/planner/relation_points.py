@@ -46,6 +46,14 @@ class RelationPointConfig:
     """Support distance at which the support deviation reaches 1, metres."""
     misalignment_scale_deg: float = 45.0
     """Turn off parallel/perpendicular at which the correlation deviation reaches 1, degrees."""
+    boxes: str = "estimate"
+    """Whose boxes the deviations are measured on: "estimate", the pose expert's, before the
+    relation-guided optimisation (the relations still uncertain: what the optimisation has to
+    pull into place), or "refined", after it (what it could not)."""
+
+    def __post_init__(self) -> None:
+        if self.boxes not in ("estimate", "refined"):
+            raise ValueError(f"relations.boxes: expected estimate or refined, got {self.boxes!r}")
 
 
 @dataclass

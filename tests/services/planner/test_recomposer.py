@@ -41,6 +41,8 @@ def test_only_new_or_changed_objects_are_posed_and_retrieved(tiny_catalog):
     first = recomposer.update(_state(0, {1: 1, 2: 1, 3: 1}))
     assert [o.id for o in first.recomposition.objects] == [1, 2, 3]
     assert first.posed == 3 and first.retrieved == 3 and not first.failures
+    for placed in first.recomposition.objects:  # each carries the pose expert's box beside the refined one
+        np.testing.assert_allclose(placed.estimate.center, recomposer.poses[placed.id][1].obb.center)
     second = recomposer.update(_state(1, {1: 1, 2: 1, 3: 2}, seed=0))  # only the chair's cloud changed
     pose_requests = _calls(perception, "pose")[-1]
     assert [o.id for r in pose_requests for o in r.objects] == [3]

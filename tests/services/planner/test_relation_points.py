@@ -86,3 +86,22 @@ def test_explicit_relations_are_eq9_on_the_current_boxes():
     center, rotation, extents = relations.boxes_of([TABLE, chair])
     assert np.allclose(correlation, relations.correlation_ground_truth(center, rotation, extents))
     assert explicit_correlation({})[1].shape == (0, 0)
+
+
+def test_relation_points_mark_what_the_estimate_gets_wrong_not_what_the_optimisation_fixed():
+    from common.messages import PlacedObject, Recomposition, Relations
+    from services.planner.interest import relation_interest
+    from services.planner.methods import OURS
+
+    floating = OBB.from_yaw([1.0, 1.0, 0.75 + 0.15 + 0.2], 0.0, [0.3, 0.3, 0.4])  # the pose expert's lamp: 15 cm up
+    resting = OBB.from_yaw([1.0, 1.0, 0.75 + 0.2], 0.0, [0.3, 0.3, 0.4])  # the optimisation put it on the table
+    recomposition = Recomposition(
+        objects=[PlacedObject(id=1, obb=TABLE, estimate=TABLE), PlacedObject(id=2, obb=resting, estimate=floating)],
+        relations=Relations(support=np.array([[2, 1]]), object_ids=np.array([1, 2]), correlation=np.zeros((2, 2))))
+    uncertain = relation_interest(recomposition, OURS, RelationPointConfig(boxes="estimate"))
+    np.testing.assert_allclose(uncertain, [(TABLE.center + floating.center) / 2])
+    assert len(relation_interest(recomposition, OURS, RelationPointConfig(boxes="refined"))) == 0
+    recomposition.objects[1].estimate = None  # recorded before v2: the refined boxes stand in
+    assert len(relation_interest(recomposition, OURS, RelationPointConfig(boxes="estimate"))) == 0
+    with pytest.raises(ValueError, match="relations.boxes"):
+        RelationPointConfig(boxes="both")
