@@ -82,20 +82,24 @@ class FileCamera:
         self.trajectory: Trajectory | None = read_tum(config.odometry) if config.odometry else None
         self.tracker = RGBDTracker(config.tracking) if tracks_frames(path, config.odometry) else None
         """Poses from the frames themselves (a RealSense recording without odometry)."""
+        self.recording = open_recording(path)
         self._tracked = None
         if self.tracker is not None and config.trajectory_out:
             Path(config.trajectory_out).parent.mkdir(parents=True, exist_ok=True)
             self._tracked = open(config.trajectory_out, "w")  # noqa: SIM115 (open for the recording's life)
             self._tracked.write(TUM_HEADER + "\n")
-        self.recording = open_recording(path)
         self.frames_read = 0
         self.poseless_frames = 0
         self.views = 0
         self._views = self._select_views()
-        self._ahead: RecordedFrame | None = next(self._views, None)
-        if self._ahead is None:
-            raise RecordingError(f"{path}: no frame with a camera pose"
-                                 + (f" ({self._lost_why()})" if self.tracker is not None else ""))
+        try:
+            self._ahead: RecordedFrame | None = next(self._views, None)
+            if self._ahead is None:
+                raise RecordingError(f"{path}: no frame with a camera pose"
+                                     + (f" ({self._lost_why()})" if self.tracker is not None else ""))
+        except BaseException:
+            self.close()  # the recording and the trajectory file are not left open
+            raise
 
     def _posed(self) -> Iterator[RecordedFrame]:
         in_a_row = 0

@@ -104,14 +104,19 @@ def visible_unknown_area(cells: np.ndarray, navigator: Navigator, positions_xy: 
     return gains
 
 
-def coverage_nbv(inputs: PlanningInput, config: NBVConfig) -> Decision:
-    """The view revealing the most unknown floor per metre of travel (AsyncScan-style)."""
-    navigator, settings = inputs.navigator, config.coverage
-    stride = max(1, int(round(settings.position_step_m / navigator.frame.resolution)))
+def reachable_lattice(navigator: Navigator, step_m: float) -> np.ndarray:
+    """World positions (P, 2) of the reachable cells on a lattice of about ``step_m`` spacing."""
+    stride = max(1, int(round(step_m / navigator.frame.resolution)))
     lattice = np.argwhere(navigator.reachable_cells())
     lattice = lattice[(lattice[:, 0] % stride == 0) & (lattice[:, 1] % stride == 0)]
     positions = navigator.frame.to_world(lattice)
-    positions = positions[navigator.reachable(positions)]
+    return positions[navigator.reachable(positions)]
+
+
+def coverage_nbv(inputs: PlanningInput, config: NBVConfig) -> Decision:
+    """The view revealing the most unknown floor per metre of travel (AsyncScan-style)."""
+    navigator, settings = inputs.navigator, config.coverage
+    positions = reachable_lattice(navigator, settings.position_step_m)
     if len(positions) == 0:
         return Decision(done_reason="no reachable view position", blocked=True)
     headings = np.arange(settings.headings) * (2 * math.pi / settings.headings)
@@ -144,11 +149,7 @@ def random_nbv(inputs: PlanningInput, config: NBVConfig) -> Decision:
     navigator, settings = inputs.navigator, config.random_baseline
     if not any(f.size_m >= config.frontier_baseline.min_size_m for f in inputs.frontiers):
         return Decision(done_reason="no frontier left")
-    stride = max(1, int(round(config.coverage.position_step_m / navigator.frame.resolution)))
-    lattice = np.argwhere(navigator.reachable_cells())
-    lattice = lattice[(lattice[:, 0] % stride == 0) & (lattice[:, 1] % stride == 0)]
-    positions = navigator.frame.to_world(lattice)
-    positions = positions[navigator.reachable(positions)]
+    positions = reachable_lattice(navigator, config.coverage.position_step_m)
     if len(positions) == 0:
         return Decision(done_reason="no reachable view position", blocked=True)
     views_so_far = len(inputs.looked_at) + len(inputs.looked_around)
