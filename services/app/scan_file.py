@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from common.config import DeploymentConfig, TransportConfig
+from common.geometry import yaw_matrix
 from common.scene_spec import SceneSpec
 from services.app.monitor import ScanProgress
 from services.app.scan import ORACLE, TRUTH_LOG, merged, run_stack, score, service_specs
@@ -97,7 +98,7 @@ def write_truth_log(path: Path, poses: Trajectory, truth: Trajectory, tolerance_
     each with the true pose at its time, carried into their world by the inverse of (``yaw``,
     ``shift``); returns how many poses had a true one."""
     T_align = np.eye(4)
-    T_align[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T_align[:3, :3] = yaw_matrix(yaw)
     T_align[:2, 3] = np.zeros(2) if shift is None else shift
     to_poses = np.linalg.inv(T_align)
     lines = []
@@ -133,6 +134,23 @@ def deployment_for(config: ScanFileConfig, camera: FileCameraConfig, catalog_roo
                             transport=TransportConfig())
 
 
+def score_truth(out: Path, camera: FileCameraConfig, truth: Trajectory, spec: SceneSpec | None,
+                report: dict[str, Any]) -> SceneSpec | None:
+    """Write the scoring truth log of the poses the pipeline saw (the odometry sidecar, or the
+    tracked trajectory with the truth aligned at its first frame, ``report["alignment"]``), and
+    return ``spec`` in their world."""
+    tolerance = camera.pose_tolerance_s
+    if not camera.trajectory_out:
+        write_truth_log(out / TRUTH_LOG, read_tum(camera.odometry), truth, tolerance)
+        return spec
+    poses = read_tum(camera.trajectory_out)
+    yaw, shift = first_view_alignment(poses, truth, tolerance)
+    report["alignment"] = {"yaw_deg": math.degrees(yaw), "shift_m": shift.tolist()}
+    write_truth_log(out / TRUTH_LOG, poses, truth, tolerance, yaw, shift)
+    # the inverse of the alignment, p -> R(-yaw) (p - shift), carries the room into the tracked world
+    return spec.moved(-yaw, -yaw_matrix(-yaw)[:2, :2] @ shift) if spec is not None else None
+
+
 def run_scan_file(config: ScanFileConfig, on_progress: Callable[[ScanProgress], None] | None = None) -> dict[str, Any]:
     """Scan the recording; returns the report (also ``out/report.json``, scored when a scene is given)."""
     from sim.catalog import open_catalog
@@ -156,16 +174,7 @@ def run_scan_file(config: ScanFileConfig, on_progress: Callable[[ScanProgress], 
                               "poses": "tracked" if camera.trajectory_out else "odometry" if config.odometry else "recording"}
     (out / TRUTH_LOG).unlink(missing_ok=True)
     if truth is not None:
-        tolerance = camera.pose_tolerance_s
-        if camera.trajectory_out:
-            poses = read_tum(camera.trajectory_out)
-            yaw, shift = first_view_alignment(poses, truth, tolerance)
-            report["alignment"] = {"yaw_deg": math.degrees(yaw), "shift_m": shift.tolist()}
-            spec = spec.moved(-yaw, -np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]]) @ shift) \
-                if spec is not None else None
-            write_truth_log(out / TRUTH_LOG, poses, truth, tolerance, yaw, shift)
-        else:
-            write_truth_log(out / TRUTH_LOG, read_tum(camera.odometry), truth, tolerance)
+        spec = score_truth(out, camera, truth, spec, report)
     if spec is not None:
         report.update(scene=spec.name, **score(spec, catalog, out, progress, wall_s))
     else:
