@@ -86,6 +86,13 @@ TURN_Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]
 (services.recorder.exports) and the world Scan2CAD annotations are written in (common.scan2cad)."""
 
 
+def rotation_angle_deg(a: np.ndarray, b: np.ndarray | None = None) -> float:
+    """Angle of the rotation between the orientations of poses ``a`` and ``b`` (4, 4) or (3, 3),
+    degrees; of ``a``'s own rotation when ``b`` is None."""
+    relative = np.asarray(a)[:3, :3] if b is None else np.asarray(a)[:3, :3].T @ np.asarray(b)[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1.0, 1.0))))
+
+
 def make_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """4x4 rigid transform from a 3x3 rotation and a 3-vector."""
     pose = np.eye(4)

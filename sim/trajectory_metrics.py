@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.geometry import rotation_angle_deg
 from common.messages import LocalisationCorrection
 
 
@@ -26,10 +27,14 @@ def read_truth(path: Path | str) -> list[tuple[np.ndarray, np.ndarray]]:
     return entries
 
 
-def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle of the rotation between two poses' orientations, degrees."""
-    cosine = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+def logged_index(odometry: np.ndarray, T_odom_cam: np.ndarray) -> int | None:
+    """Which entry of the truth log's odometry poses (N, 4, 4) is ``T_odom_cam`` (the log holds
+    it verbatim), None when none is."""
+    if not len(odometry):
+        return None
+    gap = np.abs(odometry - T_odom_cam).reshape(len(odometry), -1).max(axis=1)
+    index = int(np.argmin(gap))
+    return index if gap[index] <= 1e-6 else None
 
 
 def trajectory_errors(truth: list[tuple[np.ndarray, np.ndarray]],
@@ -42,9 +47,8 @@ def trajectory_errors(truth: list[tuple[np.ndarray, np.ndarray]],
     odometry = np.array([entry[0] for entry in truth])
     fused_t, odom_t, fused_r, odom_r = [], [], [], []
     for correction in corrections:
-        gap = np.abs(odometry - correction.T_odom_cam).reshape(len(odometry), -1).max(axis=1)
-        index = int(np.argmin(gap))
-        if gap[index] > 1e-6:
+        index = logged_index(odometry, correction.T_odom_cam)
+        if index is None:
             continue
         true = truth[index][1]
         fused_t.append(np.linalg.norm(correction.T_map_cam[:3, 3] - true[:3, 3]))

@@ -31,7 +31,7 @@ from services.app.scan import TRUTH_LOG, DemoConfig, run_demo
 from services.capture.recordings import RecordedFrame
 from services.capture.recordings.session import SessionRecording
 from services.capture.recordings.trajectory import write_tum
-from sim.trajectory_metrics import read_truth
+from sim.trajectory_metrics import logged_index, read_truth
 
 FPS = 30
 """Frame rate of the written recording."""
@@ -74,14 +74,14 @@ def truth_path(recording: Path) -> Path:
     return Path(recording).with_suffix(".truth.tum")
 
 
-def true_pose_of(truth: list[tuple[np.ndarray, np.ndarray]], T_odom_cam: np.ndarray) -> np.ndarray:
-    """The true camera pose logged with odometry pose ``T_odom_cam`` (the log holds it verbatim)."""
-    odometry = np.array([entry[0] for entry in truth])
-    gap = np.abs(odometry - T_odom_cam).reshape(len(odometry), -1).max(axis=1)
-    index = int(np.argmin(gap))
-    if gap[index] > 1e-6:
+def true_poses_of(truth: list[tuple[np.ndarray, np.ndarray]], odometry_poses: np.ndarray) -> np.ndarray:
+    """The true camera poses (N, 4, 4) logged with ``odometry_poses`` (N, 4, 4) (ValueError for a
+    frame the truth log lacks)."""
+    logged = np.array([entry[0] for entry in truth]).reshape(-1, 4, 4)
+    indices = [logged_index(logged, pose) for pose in odometry_poses]
+    if None in indices:
         raise ValueError("a recorded frame has no entry in the truth log")
-    return truth[index][1]
+    return np.array([truth[i][1] for i in indices]).reshape(-1, 4, 4)
 
 
 def sweep_fractions(poses: np.ndarray, sweep: Sweep) -> list[tuple[int, float]]:
@@ -150,7 +150,7 @@ def record_session(demo: DemoConfig, recording: Path, odometry: Path | None = No
     truth_log = read_truth(Path(demo.out) / TRUTH_LOG)
     scanned = list(SessionRecording(Path(demo.out) / "recording.mcap").frames())
     odometry_poses = np.array([frame.T_world_cam for frame in scanned])
-    true_poses = np.array([true_pose_of(truth_log, pose) for pose in odometry_poses])
+    true_poses = true_poses_of(truth_log, odometry_poses)
     if sweep is None:
         frames = (replace(frame, T_world_cam=None) for frame in scanned)
     else:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.geometry import rotation_angle_deg
 from services.capture.recordings import RecordedFrame, RecordingError, open_recording
 from services.capture.recordings.tracking import RGBDTracker, TrackingConfig
 from services.capture.recordings.trajectory import TUM_HEADER, Trajectory, read_tum, tum_line
@@ -58,12 +59,6 @@ class FileCameraConfig:
     """... or turned this much."""
     max_poseless_frames: int = 300
     """Give up when this many frames in a row have no pose (a wrong sidecar, or a clock mismatch)."""
-
-
-def rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle of the rotation between the orientations of poses ``a`` and ``b``, degrees."""
-    cosine = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
 
 
 class FileCamera:
@@ -134,7 +129,7 @@ class FileCamera:
         for frame in self._posed():
             pose = frame.T_world_cam
             if (last is None or np.linalg.norm(pose[:3, 3] - last[:3, 3]) >= self.config.view_translation_m
-                    or rotation_deg(pose, last) >= self.config.view_rotation_deg):
+                    or rotation_angle_deg(pose, last) >= self.config.view_rotation_deg):
                 last = pose
                 yield frame
 

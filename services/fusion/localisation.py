@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from common.geometry import is_rigid, make_pose, yaw_matrix
+from common.geometry import is_rigid, make_pose, rotation_angle_deg, yaw_matrix
 from common.map_frame import planar
 from common.messages import RGBDFrame
 from services.fusion import pose_prior
@@ -107,11 +107,6 @@ class Registration:
     """Why it was rejected; "first view" when there was no map yet."""
     covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     """(3, 3) error covariance of ``T_map_cam``'s planar pose (yaw rad, x m, y m; :mod:`services.fusion.pose_prior`)."""
-
-
-def rotation_deg(T: np.ndarray) -> float:
-    """Angle of a transform's rotation, degrees."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
 
 
 def jacobian(points: np.ndarray, normals: np.ndarray, planar: bool, centre: np.ndarray | None = None) -> np.ndarray:
@@ -267,7 +262,7 @@ class Localiser:
         if self.previous is None:
             return self.covariance.copy()
         step = np.linalg.inv(self.previous) @ T_odom_cam
-        driven_m, turned = float(np.linalg.norm(step[:2, 3])), np.radians(rotation_deg(step))
+        driven_m, turned = float(np.linalg.norm(step[:2, 3])), np.radians(rotation_angle_deg(step))
         process = np.array([np.radians(self.config.odometry_floor_deg + self.config.odometry_deg_per_m * driven_m)
                             + self.config.odometry_per_turn * turned,
                             *(2 * [self.config.odometry_floor_m + self.config.odometry_per_m * driven_m])])

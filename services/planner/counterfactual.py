@@ -102,7 +102,7 @@ def replay_counterfactuals(recording: Path, surface_samples: Callable[[str], np.
         elif kind == "state":
             states[message.iteration] = message
         elif kind == "recomposition" and message.iteration in states and message.iteration > loop.last_iteration:
-            state = states[message.iteration]
+            state = states.pop(message.iteration)
             loop.last_iteration = state.iteration
             planning, decision = loop.plan(state, message)
             ours = decision.goal.target if decision.goal is not None else None

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from common.geometry import rotation_angle_deg
 from common.map_frame import MapFrame
 from common.messages import RGBDFrame
-from sim.trajectory_metrics import rotation_angle_deg
 
 SPACING_M = 1.5
 """Grid of the tour's stops, metres."""

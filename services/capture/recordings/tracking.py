@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.geometry import camera_heading, camera_pose
+from common.geometry import camera_heading, camera_pose, rotation_angle_deg
 from services.capture.recordings import RecordedFrame
 
 log = logging.getLogger(__name__)
@@ -105,21 +105,11 @@ class TrackingConfig:
                              f"and {len(self.iterations)}")
 
 
-def rotation_deg(T: np.ndarray) -> float:
-    """Angle of the rotation part of ``T`` (4, 4), degrees."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
-
-
 def sample_points(frame: RecordedFrame, count: int, depth_max_m: float, rng: np.random.Generator) -> np.ndarray:
-    """Up to ``count`` camera-frame points (N, 3) of valid depth pixels, drawn at random."""
-    depth = frame.depth.astype(np.float64) * frame.depth_scale
-    v, u = np.nonzero((depth > 0) & (depth <= depth_max_m))
-    if len(v) > count:
-        pick = rng.choice(len(v), count, replace=False)
-        v, u = v[pick], u[pick]
-    z = depth[v, u]
-    K = frame.K
-    return np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+    """Up to ``count`` camera-frame points (N, 3) of valid depth pixels (:func:`vertex_map`), drawn at random."""
+    vertices = vertex_map(frame, depth_max_m)
+    points = vertices[vertices[..., 2] > 0]
+    return points[rng.choice(len(points), count, replace=False)] if len(points) > count else points
 
 
 def fit_plane(points: np.ndarray, distance_m: float, rng: np.random.Generator,
@@ -194,15 +184,12 @@ def world_from_floor(normal: np.ndarray, height_m: float) -> np.ndarray:
 def level_on_floor(T_world_cam: np.ndarray, normal_world: np.ndarray, offset_world: float) -> np.ndarray:
     """``T_world_cam`` turned about the camera (no yaw) and lifted so that the world plane
     n·p + d = 0 (normal up) becomes z = 0."""
+    from scipy.spatial.transform import Rotation
+
     n = normal_world / np.linalg.norm(normal_world)
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(n, z)
-    sine, cosine = np.linalg.norm(axis), float(n @ z)
-    R = np.eye(3)
-    if sine > 1e-12:
-        k = axis / sine
-        skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-        R = np.eye(3) + sine * skew + (1 - cosine) * skew @ skew
+    axis = np.cross(n, [0.0, 0.0, 1.0])  # the shortest turn from n to z: about n x z
+    sine = np.linalg.norm(axis)
+    R = Rotation.from_rotvec(axis / sine * math.atan2(sine, n[2])).as_matrix() if sine > 1e-12 else np.eye(3)
     centre = T_world_cam[:3, 3]
     floor_point = -offset_world * n  # a point of the plane
     height_after = float((R @ (floor_point - centre) + centre)[2])
@@ -407,7 +394,7 @@ class RGBDTracker:
             T_world_cam = level(T_world_cam, self.T_world_key[2, 3])
         self.velocity = np.linalg.inv(self.T_world_last) @ T_world_cam
         if (np.linalg.norm(T_key_cam[:3, 3]) >= config.keyframe_translation_m
-                or rotation_deg(T_key_cam) >= config.keyframe_rotation_deg or fitness < config.keyframe_fitness):
+                or rotation_angle_deg(T_key_cam) >= config.keyframe_rotation_deg or fitness < config.keyframe_fitness):
             if config.motion == "rigid":
                 T_world_cam = self._floor_fix(frame, T_world_cam)
             self._make_keyframe(frame, T_world_cam)
