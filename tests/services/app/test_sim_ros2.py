@@ -137,18 +137,22 @@ def sim_robot(tiny_catalog, tmp_path_factory):
     router.close()
 
 
-def _drive(client, key: str, linear: float, angular: float, seconds: float, then_zero: bool = True) -> float:
-    """Publish a Twist at 20 Hz for ``seconds``; the time.monotonic() of the last one."""
+def _drive(client, key: str, linear: float, angular: float, seconds: float,
+           then_zero: bool = True) -> tuple[float, float]:
+    """Publish a Twist at 20 Hz for ``seconds``: the time.monotonic() of the last one, and how long
+    the twist was commanded (first one to the zero one, which a loaded machine's sleeps stretch
+    past ``seconds``; to the last one without a zero)."""
     publisher = client.declare_publisher(key)
     try:
-        end = time.monotonic() + seconds
+        first = time.monotonic()
+        end = first + seconds
         while time.monotonic() < end:
             publisher.put(encode_twist(linear, angular))
             last = time.monotonic()
             time.sleep(0.05)
         if then_zero:
             publisher.put(encode_twist(0.0, 0.0))
-        return last
+        return last, time.monotonic() - first if then_zero else last - first
     finally:
         publisher.undeclare()
 
@@ -157,13 +161,13 @@ def test_a_twist_moves_the_odometry_by_its_velocity_times_its_duration(sim_robot
     robot, client, _ = sim_robot
     odom = Watch(client, ros_key("/sim", Ros2BaseConfig().odom_topic))
     start = odom.first(5.0).pose
-    _drive(client, robot.keys["cmd_vel"], 0.0, 0.5, 1.0)
-    _drive(client, robot.keys["cmd_vel"], 0.25, 0.0, 1.0)
+    _, turning_s = _drive(client, robot.keys["cmd_vel"], 0.0, 0.5, 1.0)
+    _, driving_s = _drive(client, robot.keys["cmd_vel"], 0.25, 0.0, 1.0)
     time.sleep(0.2)
     end = odom.latest().pose
-    assert end.yaw - start.yaw == pytest.approx(0.5, abs=0.04)  # 0.5 rad/s for 1 s, a tick or two of delivery
+    assert end.yaw - start.yaw == pytest.approx(0.5 * turning_s, abs=0.04)  # 0.5 rad/s, a tick or two of delivery
     moved = math.hypot(end.x - start.x, end.y - start.y)
-    assert moved == pytest.approx(0.25, abs=0.02)
+    assert moved == pytest.approx(0.25 * driving_s, abs=0.02)
     assert math.atan2(end.y - start.y, end.x - start.x) == pytest.approx(end.yaw, abs=0.01)  # straight ahead
     true = robot.drive.true_pose  # perfect odometry: the simulator's pose is the odometry's
     assert (true.x, true.y, true.yaw) == pytest.approx((end.x, end.y, end.yaw), abs=1e-6)
@@ -176,7 +180,7 @@ def test_the_base_stops_on_its_cmd_vel_timeout(sim_robot):
     robot, client, _ = sim_robot
     odom = Watch(client, ros_key("/sim", Ros2BaseConfig().odom_topic))
     odom.first(5.0)
-    last = _drive(client, robot.keys["cmd_vel"], 0.0, 0.3, 0.5, then_zero=False)  # then silence
+    last, _ = _drive(client, robot.keys["cmd_vel"], 0.0, 0.3, 0.5, then_zero=False)  # then silence
     time.sleep(1.0)
     moving = [at for at, sample in odom.since(last) if sample.angular_rps != 0.0]
     assert moving, "the base never turned"
