@@ -8,8 +8,10 @@ this caller, and when a worker times out or disappears (Zenoh ends the query as 
 worker's session drops; a query that times out ends with Zenoh's own error reply, which is no
 :class:`RpcError`) retries on another one, all within the call's one deadline: while untried
 workers remain, an attempt gets only its share of the time left, so a hung worker (alive to
-liveliness, never answering) costs a fraction of the deadline instead of all of it. With no
-live worker it fails at once with :class:`NoWorkers`. Replies are point-to-point, so callers of different robots share one pool
+liveliness, never answering) costs a fraction of the deadline instead of all of it. A hedged
+pool (``hedge_after_s``) does not wait for an attempt to fail: when a worker has not answered in
+that long another worker is asked too, and the first reply wins. A worker whose query timed out is
+picked last for a few seconds. With no live worker it fails at once with :class:`NoWorkers`. Replies are point-to-point, so callers of different robots share one pool
 without seeing each other's traffic. ``cancel`` ends every outstanding call at once with
 :class:`RpcCancelled`, so a stopping service does not wait out an expert's timeout.
 """
@@ -17,10 +19,11 @@ without seeing each other's traffic. ``cancel`` ends every outstanding call at o
 from __future__ import annotations
 
 import logging
+import queue
 import random
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
@@ -33,6 +36,8 @@ from common.transport import budget_attachment
 
 log = logging.getLogger(__name__)
 R = TypeVar("R", bound=Message)
+SUSPECT_S = 5.0
+"""How long a worker whose query timed out is picked only when no other worker is free."""
 
 
 class RpcFailure(RuntimeError):
@@ -73,14 +78,23 @@ class WorkerPool:
     """The caller side of one expert service's worker pool."""
 
     def __init__(self, session: zenoh.Session, service: str, *, timeout_s: float = 60.0,
-                 attempts: int = 3, robot: str = "", scan: str = ""):
+                 attempts: int = 3, hedge_after_s: float | None = None, attempt_timeout_s: float | None = None,
+                 robot: str = "", scan: str = ""):
+        """``timeout_s``: a call's deadline, all attempts together; ``attempts``: at most this many
+        workers asked per call; ``hedge_after_s``: ask another worker too when one has not answered
+        within this long (None: only once it failed); ``attempt_timeout_s``: no attempt waits longer."""
         self.service = keys.check_name(service, "service")
+        for name, value in (("hedge_after_s", hedge_after_s), ("attempt_timeout_s", attempt_timeout_s)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name}: expected a positive number of seconds or None, got {value!r}")
         self.timeout_s, self.attempts = timeout_s, attempts
+        self.hedge_after_s, self.attempt_timeout_s = hedge_after_s, attempt_timeout_s
         self._session = session
         self._robot, self._scan = robot, scan
         self._lock = threading.Lock()
         self._live: set[str] = set()
         self._outstanding: dict[str, int] = {}
+        self._suspect_until: dict[str, float] = {}
         self._seq = 0
         self._rng = random.Random()
         self._changed = threading.Condition(self._lock)
@@ -116,17 +130,26 @@ class WorkerPool:
         return True
 
     def _pick(self, tried: set[str]) -> tuple[str, int]:
-        """The least-loaded live worker not yet tried (any live one when all were), and how many
-        untried live workers there were, the one picked included."""
+        """The live worker not yet tried that is least suspect, then least loaded (any live one
+        when all were tried), and how many untried live workers there were, the one picked included."""
+        now = time.monotonic()
         with self._lock:
             if not self._live:
                 raise NoWorkers(f"no live {self.service} worker")
             untried = [w for w in self._live if w not in tried]
             fresh = untried or list(self._live)
-            least = min(self._outstanding.get(w, 0) for w in fresh)
-            worker = self._rng.choice(sorted(w for w in fresh if self._outstanding.get(w, 0) == least))
+
+            def load(worker: str) -> tuple[bool, int]:
+                return self._suspect_until.get(worker, 0.0) > now, self._outstanding.get(worker, 0)
+
+            least = min(map(load, fresh))
+            worker = self._rng.choice(sorted(w for w in fresh if load(w) == least))
             self._outstanding[worker] = self._outstanding.get(worker, 0) + 1
             return worker, len(untried)
+
+    def _has_untried(self, tried: set[str]) -> bool:
+        with self._lock:
+            return any(worker not in tried for worker in self._live)
 
     def _release(self, worker: str) -> None:
         with self._lock:
@@ -137,54 +160,72 @@ class WorkerPool:
         """Send ``request`` to the least-loaded live worker and return its decoded reply, within
         ``timeout_s`` (the pool's by default) for all attempts together.
 
+        An attempt that fails (timed out, lost its worker, passed its deadline) is replaced at once
+        by one on another worker; with ``hedge_after_s`` set, an attempt still unanswered after that
+        long is joined by one on an untried worker, and the first reply wins.
+
         Raises NoWorkers (none alive), RemoteError (the worker rejected the request), or
         RpcTimeout (every attempt timed out or lost its worker, or the deadline passed).
         """
         with self._lock:
             self._seq += 1
             seq = self._seq
-        payload = encode(request.stamped(self._robot, self._scan, seq))
-        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
-        tried: set[str] = set()
-        failures = []
-        for attempt in range(self.attempts):
-            self._check_cancelled(method)
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                break
-            worker, untried = self._pick(tried)
-            tried.add(worker)
-            # Share the time left with the workers still to try; the last one gets all of it.
-            attempt_timeout = remaining / max(1, min(self.attempts - attempt, untried))
-            started = time.monotonic()
-            try:
-                replies = self._session.get(keys.rpc(self.service, worker, method), payload=payload,
-                                            timeout=attempt_timeout, cancellation_token=self._cancel,
-                                            attachment=budget_attachment(attempt_timeout))
-                outcome = "gave no reply"
-                for reply in replies:
-                    if reply.ok is not None:
-                        return decode(reply.ok.payload.to_bytes(), reply_type)
-                    error = self._worker_error(reply.err.payload.to_bytes())
-                    if error is not None and error.code == "deadline":
-                        outcome = f"passed its deadline ({error.detail})"
-                        continue
-                    if error is not None:
-                        raise RemoteError(error)
-                    # Zenoh's own error reply: the query timed out (a hung or overloaded worker).
-                    outcome = f"ended with {reply.err.payload.to_bytes()[:80]!r}"
-            except MessageError as exc:
-                raise RpcFailure(f"{worker} sent an invalid {reply_type.__name__}: {exc}") from exc
-            except zenoh.ZError:
-                self._check_cancelled(method)  # a get on a cancelled token raises ZError
-                raise
-            finally:
-                self._release(worker)
+        call = _Call(self, method, encode(request.stamped(self._robot, self._scan, seq)),
+                     time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s))
+        call.launch()
+        while True:
             self._check_cancelled(method)  # a cancelled get ends without replies
-            failures.append(f"{worker} {outcome} after {time.monotonic() - started:.2f} s")
-            log.warning("%s.%s: %s; retrying", self.service, method, failures[-1])
-        raise RpcTimeout(f"{self.service}.{method} failed after {len(failures)} attempt(s) "
-                         f"within its deadline: {'; '.join(failures) or 'no time left'}")
+            now = time.monotonic()
+            if now >= call.deadline or (not call.in_flight and not call.launch()):
+                break
+            wait = call.deadline - now
+            if call.can_hedge():
+                wait = min(wait, max(0.0, call.last_launch + self.hedge_after_s - now))
+            try:
+                attempt, reply = call.replies.get(timeout=wait)
+            except queue.Empty:
+                if call.can_hedge() and time.monotonic() >= call.last_launch + self.hedge_after_s:
+                    call.launch()
+                continue
+            worker = call.workers[attempt]
+            if reply is None:  # the attempt ended: the next is launched unless another is on its way
+                call.ended(attempt)
+                continue
+            if reply.ok is not None:
+                try:
+                    return decode(reply.ok.payload.to_bytes(), reply_type)
+                except MessageError as exc:
+                    raise RpcFailure(f"{worker} sent an invalid {reply_type.__name__}: {exc}") from exc
+            error = self._worker_error(reply.err.payload.to_bytes())
+            if error is not None and error.code != "deadline":
+                raise RemoteError(error)
+            call.outcomes[attempt] = (f"passed its deadline ({error.detail})" if error is not None
+                                     # Zenoh's own error reply: the query timed out (a hung worker).
+                                     else f"ended with {reply.err.payload.to_bytes()[:80]!r}")
+            if error is None:
+                self._suspect(worker)
+        self._check_cancelled(method)
+        unanswered = [f"{call.workers[a]} unanswered" for a in range(len(call.workers)) if a not in call.ended_attempts]
+        raise RpcTimeout(f"{self.service}.{method} failed after {len(call.workers)} attempt(s) within its "
+                         f"deadline: {'; '.join(call.failures + unanswered) or 'no time left'}")
+
+    def _suspect(self, worker: str) -> None:
+        """A worker whose query just timed out is picked last for a while (a hung worker stays
+        alive to liveliness)."""
+        with self._lock:
+            self._suspect_until[worker] = time.monotonic() + SUSPECT_S
+
+    def _query(self, worker: str, method: str, payload: bytes, timeout_s: float,
+               on_reply: Callable[[zenoh.Reply | None], None]) -> None:
+        """Ask ``worker`` in the background: ``on_reply`` gets each reply, then None when the query
+        has ended (answered, timed out or cancelled); the worker is released then."""
+        def ended() -> None:
+            self._release(worker)
+            on_reply(None)
+
+        self._session.get(keys.rpc(self.service, worker, method), zenoh.handlers.Callback(on_reply, ended),
+                          payload=payload, timeout=timeout_s, cancellation_token=self._cancel,
+                          attachment=budget_attachment(timeout_s))
 
     def cancel(self) -> None:
         """End every outstanding and future call of this pool with :class:`RpcCancelled`."""
@@ -216,3 +257,61 @@ class WorkerPool:
 
     def close(self) -> None:
         self._subscriber.undeclare()
+
+
+class _Call:
+    """One call's attempts: the workers asked, the attempts on their way, and their replies."""
+
+    def __init__(self, pool: WorkerPool, method: str, payload: bytes, deadline: float):
+        self.pool, self.method, self.payload, self.deadline = pool, method, payload, deadline
+        self.replies: queue.Queue[tuple[int, zenoh.Reply | None]] = queue.Queue()
+        self.tried: set[str] = set()
+        self.workers: list[str] = []
+        self.started: list[float] = []
+        self.outcomes: dict[int, str] = {}
+        self.failures: list[str] = []
+        self.ended_attempts: set[int] = set()
+        self.in_flight = 0
+        self.last_launch = 0.0
+
+    def can_hedge(self) -> bool:
+        """Whether another worker may join the attempts on their way."""
+        pool = self.pool
+        return (pool.hedge_after_s is not None and self.in_flight > 0 and len(self.workers) < pool.attempts
+                and pool._has_untried(self.tried))
+
+    def launch(self) -> bool:
+        """Start the next attempt; False when none is left (attempts spent or no time left).
+
+        Without hedging an attempt gets only its share of the time left while untried workers
+        remain (the last one gets all of it), so a hung worker costs a fraction of the deadline;
+        with hedging it keeps all of it, since the next worker does not wait for it."""
+        pool = self.pool
+        remaining = self.deadline - time.monotonic()
+        attempt = len(self.workers)
+        if attempt >= pool.attempts or remaining <= 0:
+            return False
+        worker, untried = pool._pick(self.tried)
+        self.tried.add(worker)
+        timeout = remaining if pool.hedge_after_s is not None else remaining / max(1, min(pool.attempts - attempt, untried))
+        if pool.attempt_timeout_s is not None:
+            timeout = min(timeout, pool.attempt_timeout_s)
+        self.workers.append(worker)
+        self.started.append(time.monotonic())
+        self.last_launch = self.started[-1]
+        self.in_flight += 1
+        try:
+            pool._query(worker, self.method, self.payload, timeout,
+                        lambda reply: self.replies.put((attempt, reply)))
+        except zenoh.ZError:
+            pool._check_cancelled(self.method)  # a get on a cancelled token raises ZError
+            raise
+        return True
+
+    def ended(self, attempt: int) -> None:
+        """Attempt ``attempt`` ended without a reply the call could use."""
+        self.in_flight -= 1
+        self.ended_attempts.add(attempt)
+        outcome = self.outcomes.get(attempt, "gave no reply")
+        self.failures.append(f"{self.workers[attempt]} {outcome} after {time.monotonic() - self.started[attempt]:.2f} s")
+        log.warning("%s.%s: %s", self.pool.service, self.method, self.failures[-1])

@@ -49,6 +49,10 @@ class PlannerConfig(ScanLoopConfig):
     """How long to wait for fusion's latest state when (re)starting, seconds."""
     rpc_attempts: int = 2
     """Attempts per expert call (each on another worker when there is one)."""
+    rpc_hedge_after_s: float | None = None
+    """Ask another worker too when an expert call's worker has not answered within this long,
+    seconds; the first answer wins (None: only once the first attempt failed). Worth setting where
+    workers can hang and spare ones exist: it doubles the work of calls slower than this."""
     goal_resend_s: float = 5.0
     """A NavGoal that no NavStatus has answered after this long is sent again, seconds: a goal, or
     its answers, published before their routes existed are otherwise lost for good (capture
@@ -86,8 +90,9 @@ class PlannerService(Service):
     def configure(self) -> None:
         self.config = service_config(self.deployment, "planner", PlannerConfig)
         method = method_named(self.config.method)
-        self.perception = self.pool("perception", attempts=self.config.rpc_attempts)
-        self.retrieval = self.pool("retrieval", attempts=self.config.rpc_attempts)
+        experts = {"attempts": self.config.rpc_attempts, "hedge_after_s": self.config.rpc_hedge_after_s}
+        self.perception = self.pool("perception", **experts)
+        self.retrieval = self.pool("retrieval", **experts)
         samples = None
         if method.object_points:
             catalog = Catalog.load(Path(self.config.catalog) if self.config.catalog else None)

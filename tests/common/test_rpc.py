@@ -10,7 +10,7 @@ from collections import Counter
 import pytest
 
 from common.config import DeploymentConfig, TransportConfig
-from common.rpc import NoWorkers, RemoteError, RpcTimeout, WorkerPool
+from common.rpc import NoWorkers, RemoteError, RpcCancelled, RpcTimeout, WorkerPool
 from common.rpc_messages import Probe, ProbeReply, RetrieveReply
 from common.transport import open_session
 from services.app.launcher import ServiceSpec, Stack
@@ -153,3 +153,61 @@ def test_a_worker_stops_work_past_its_callers_deadline():
         pool.close()
         session.close()
         stack.stop()
+
+
+@pytest.fixture()
+def two_workers():
+    specs = [ServiceSpec("stack_services:PoolWorker", instance=f"w{i}") for i in range(2)]
+    stack = Stack(DeploymentConfig(robot="r1", scan="s1"), specs, restart=False,
+                  extra_env={"PYTHONPATH": _support_path(), "OMP_NUM_THREADS": "1"})
+    stack.start()
+    yield stack
+    stack.stop()
+
+
+def test_hedged_calls_all_succeed_with_one_of_two_workers_hung(two_workers):
+    """Issue 20's criterion: 2 workers, one SIGSTOPped, 100 calls with a 1 s deadline, each attempt
+    at most 0.3 s and hedged to the other worker after 0.1 s: all 100 succeed within the deadline,
+    every one served by the healthy worker, and no worker is left counted as busy."""
+    session, pool = _pool(two_workers, timeout_s=1.0, attempt_timeout_s=0.3, hedge_after_s=0.1)
+    hung_label = two_workers.specs[0].label
+    two_workers.processes[hung_label].send_signal(signal.SIGSTOP)
+    try:
+        took, served = [], Counter()
+        for i in range(100):
+            started = time.monotonic()
+            reply = pool.call("probe", Probe(payload=f"{i}".encode()), ProbeReply)
+            took.append(time.monotonic() - started)
+            assert reply.payload == f"{i}".encode()
+            served[reply.worker] += 1
+        assert served == {"w1": 100}, served
+        assert max(took) < 1.0, f"slowest call {max(took):.3f} s"
+        time.sleep(0.5)  # the hung worker's last queries time out (0.3 s) and release it
+        assert set(pool._outstanding.values()) <= {0}, pool._outstanding
+    finally:
+        two_workers.processes[hung_label].send_signal(signal.SIGCONT)
+        pool.close()
+        session.close()
+
+
+def test_cancel_ends_a_call_that_waits_on_a_hung_worker(two_workers):
+    """A stopping caller does not wait out the deadline: cancel() ends the call at once, and the
+    worker it waited on is released."""
+    session, pool = _pool(two_workers, timeout_s=30.0, attempts=1)
+    for spec in two_workers.specs:
+        two_workers.processes[spec.label].send_signal(signal.SIGSTOP)
+    try:
+        threading.Timer(0.5, pool.cancel).start()
+        started = time.monotonic()
+        with pytest.raises(RpcCancelled):
+            pool.call("probe", Probe(payload=b"x"), ProbeReply)
+        assert time.monotonic() - started < 2.0
+        time.sleep(0.2)
+        assert set(pool._outstanding.values()) <= {0}, pool._outstanding
+        with pytest.raises(RpcCancelled):
+            pool.call("probe", Probe(payload=b"y"), ProbeReply)
+    finally:
+        for spec in two_workers.specs:
+            two_workers.processes[spec.label].send_signal(signal.SIGCONT)
+        pool.close()
+        session.close()
