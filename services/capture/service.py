@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from common import keys
-from common.atomic import write_atomic
+from common.atomic import read_generations, write_generation
 from common.config import service_config
 from common.logs import event
 from common.map_frame import MapFrame
@@ -148,30 +148,45 @@ class CaptureService(Service):
                             if ros and self.config.ros2_results.enabled else None)
 
     def _restore(self) -> None:
-        """Resume from the checkpoint; one that cannot be read (truncated, edited, of another
-        layout) is set aside as ``capture.json.bad`` with a warning, and capture starts clean."""
-        if not self.checkpoint.exists():
-            return
-        try:
-            saved = json.loads(self.checkpoint.read_text())
-            iteration = int(saved["iteration"])
-            odometry = Odometry(**saved["odometry"])
-            pose, pitch = RobotPose(**saved["pose"]), float(saved["camera_pitch"])
-            correction = MapFrame(np.array(saved.get("T_map_odom", np.eye(4)), dtype=np.float64).reshape(4, 4))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        """Resume from the checkpoint. One that cannot be read (truncated, edited, of another
+        layout) is set aside as ``capture.json.bad`` with a warning, and capture resumes from the
+        generation before it (one view back: the planner's repeated goal drives on from there), or
+        starts clean when there is none."""
+        restored, unusable = read_generations(self.checkpoint, self._parse_checkpoint)
+        if unusable:
+            self.counters["checkpoint_fallbacks"] += 1
             aside = self.checkpoint.with_name(self.checkpoint.name + ".bad")
-            self.checkpoint.replace(aside)
-            event(self.log, logging.WARNING, "unreadable checkpoint set aside; starting clean", path=str(aside),
-                  error=f"{type(exc).__name__}: {exc}")
+            if self.checkpoint.exists() and unusable[0].startswith(self.checkpoint.name + ":"):
+                self.checkpoint.replace(aside)
+            event(self.log, logging.WARNING, "unreadable checkpoint set aside; " + (
+                  "resuming from its previous generation" if restored else "starting clean"), path=str(aside),
+                  errors=unusable)
+        if restored is None:
             return
+        iteration, odometry, pose, pitch, correction = restored
         self.last_iteration, self.odometry_base, self.map = iteration, odometry, correction
         self.backend.restore(pose, pitch, views=iteration + 1)
-        event(self.log, logging.INFO, "restored", iteration=self.last_iteration, **saved["pose"])
+        event(self.log, logging.INFO, "restored", iteration=self.last_iteration, **asdict(pose))
+
+    @staticmethod
+    def _parse_checkpoint(payload: bytes) -> tuple[int, Odometry, RobotPose, float, MapFrame]:
+        """A checkpoint's iteration, odometry, pose, camera pitch and map correction."""
+        saved = json.loads(payload)
+        correction = MapFrame(np.array(saved.get("T_map_odom", np.eye(4)), dtype=np.float64).reshape(4, 4))
+        return (int(saved["iteration"]), Odometry(**saved["odometry"]), RobotPose(**saved["pose"]),
+                float(saved["camera_pitch"]), correction)
 
     def _save(self) -> None:
-        write_atomic(self.checkpoint, json.dumps({
-            "iteration": self.last_iteration, "pose": asdict(self.backend.pose), "odometry": asdict(self.odometry()),
-            "camera_pitch": self.backend.camera_pitch, "T_map_odom": self.map.T_map_odom.tolist()}).encode())
+        """Checkpoint pose, odometry and the last iteration; one that cannot be written (a full
+        disk) is logged and counted, and the next view's checkpoint tries again."""
+        try:
+            write_generation(self.checkpoint, json.dumps({
+                "iteration": self.last_iteration, "pose": asdict(self.backend.pose),
+                "odometry": asdict(self.odometry()), "camera_pitch": self.backend.camera_pitch,
+                "T_map_odom": self.map.T_map_odom.tolist()}).encode())
+        except OSError as exc:
+            self.counters["checkpoint_failures"] += 1
+            event(self.log, logging.ERROR, "checkpoint not written", path=str(self.checkpoint), error=str(exc))
 
     def odometry(self) -> Odometry:
         """Cumulative odometry of the scan (across restarts)."""

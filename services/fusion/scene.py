@@ -65,6 +65,8 @@ class FusionConfig:
     announce_delay_s: float = 1.0
     """A fusion that restored its checkpoint publishes the restored state once, this long after it
     started (the planner learns that a view in progress was lost, the service), seconds."""
+    checkpoint_retry_s: float = 1.0
+    """A checkpoint that could not be written (a full disk) is tried again this often, seconds."""
     segmentation: FusionSegmentationConfig = field(default_factory=FusionSegmentationConfig)
     """Masks from the segmentation expert for frames that carry none (the service)."""
 

@@ -65,6 +65,8 @@ class FusionService(Service):
         or a refusal): once is enough, the goal is sent again once."""
         self._pending: tuple[ViewDone, float] | None = None
         """A view waiting for its last frames, with its deadline (time.monotonic())."""
+        self._checkpoint_due = False
+        """The last checkpoint could not be written (see :meth:`save`)."""
         if self.config.checkpoint:
             self.restore()
         self.state_publisher = self.publisher(keys.FUSION_STATE, large=True)
@@ -80,11 +82,17 @@ class FusionService(Service):
         self.serve_latest(keys.FUSION_STATE, lambda: self.fusion.latest)
         self.every(0.1, self.check_pending)
         self.every(self.config.announce_delay_s, self.announce_restored)
+        self.every(self.config.checkpoint_retry_s, self.retry_checkpoint)
 
     def restore(self) -> None:
-        """Load this robot and scan's checkpoint, if there is a usable one."""
+        """Load this robot and scan's checkpoint, if there is a usable one: its current generation,
+        else (corrupted) the one before, with a warning — the view lost with it is taken again."""
+        state, unusable = load_checkpoint(self.checkpoint_file, self.robot, self.scan)
+        if unusable:
+            self.counters["checkpoint_fallbacks"] += 1
+            event(self.log, logging.WARNING, "checkpoint unusable: " + ("restoring its previous generation"
+                  if state is not None else "starting empty"), path=str(self.checkpoint_file), errors=unusable)
         try:
-            state = load_checkpoint(self.checkpoint_file, self.robot, self.scan)
             if state is not None:
                 self.fusion.load_state(state)
         except (ValueError, KeyError, TypeError) as exc:
@@ -203,8 +211,7 @@ class FusionService(Service):
         finished = time.perf_counter()
         # Checkpoint first: killed in between, the restarted fusion holds this view and answers the
         # ViewDone sent again with it; published first, the view could be seen and then lost.
-        size = (save_checkpoint(self.checkpoint_file, self.robot, self.scan, self.fusion.to_state())
-                if self.config.checkpoint else 0)
+        size = self.save() if self.config.checkpoint else 0
         correction = self.fusion.correction(view.iteration)
         self.correction_publisher.put(correction)  # before the state: the next goal is planned on it
         self.state_publisher.put(state)
@@ -229,6 +236,29 @@ class FusionService(Service):
         self.frames.close()
         if self._pending is not None:
             self.finish_view(self._pending[0])
-        elif self.config.checkpoint and self._frames_in_view:
-            save_checkpoint(self.checkpoint_file, self.robot, self.scan, self.fusion.to_state())
+        elif self.config.checkpoint and (self._frames_in_view or self._checkpoint_due) and self.save():
             event(self.log, logging.INFO, "checkpointed on stop", frames_since_view=self._frames_in_view)
+
+    def save(self) -> int:
+        """Checkpoint the memory; its size in bytes, 0 when it cannot be written (a full disk: the
+        scan goes on from memory, loudly, and :meth:`retry_checkpoint` writes it once it can)."""
+        try:
+            size = save_checkpoint(self.checkpoint_file, self.robot, self.scan, self.fusion.to_state())
+        except OSError as exc:
+            if not self._checkpoint_due:  # once per outage: the retries fail quietly until one succeeds
+                self.counters["checkpoint_failures"] += 1
+                event(self.log, logging.ERROR, "checkpoint not written: a restart now would lose the views "
+                      "since the last one written", path=str(self.checkpoint_file), error=str(exc))
+            self._checkpoint_due = True
+            return 0
+        if self._checkpoint_due:
+            self._checkpoint_due = False
+            self.counters["writes_recovered"] += 1
+            event(self.log, logging.WARNING, "checkpoint written again", path=str(self.checkpoint_file),
+                  iteration=self.fusion.iteration)
+        return size
+
+    def retry_checkpoint(self) -> None:
+        """Write the checkpoint a failed save left due (see :meth:`save`)."""
+        if self._checkpoint_due:
+            self.save()

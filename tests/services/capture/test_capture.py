@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -139,7 +140,31 @@ def test_an_unreadable_checkpoint_is_set_aside_and_capture_starts_clean(small_ro
         assert stack.processes["capture"].poll() is None
     assert (tmp_path / "r1" / "s1" / "capture.json.bad").read_text().startswith('{"iteration": 7')
     assert '"iteration": 0' in checkpoint.read_text()  # the clean start's own checkpoint
-    assert "unreadable checkpoint set aside" in (tmp_path / "logs" / "capture.log").read_text()
+    assert "unreadable checkpoint set aside; starting clean" in (tmp_path / "logs" / "capture.log").read_text()
+
+
+def test_an_unreadable_checkpoint_falls_back_to_the_generation_before(small_room, tiny_catalog, tmp_path):
+    spec, path = small_room
+    checkpoint = tmp_path / "r1" / "s1" / "capture.json"
+    checkpoint.parent.mkdir(parents=True)
+    pose = {"x": spec.robot_start.x + 0.2, "y": spec.robot_start.y, "yaw": spec.robot_start.yaw}
+    checkpoint.with_name("capture.json.prev").write_text(json.dumps({
+        "iteration": 3, "pose": pose, "odometry": {"distance_m": 2.5, "motion_s": 9.0}, "camera_pitch": 0.3}))
+    checkpoint.write_text('{"iteration": 4, "pose": {"x": 1.5, "y"')  # the current generation, cut short
+    services = {"capture": {"checkpoint_dir": str(tmp_path),
+                            "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast"}}}
+    with Stack(DeploymentConfig(robot="r1", scan="s1", services=services), [ServiceSpec("capture")],
+               restart=False, log_dir=tmp_path / "logs") as stack:
+        session, bus = _watch_capture(stack)
+        Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1").put(NavGoal(iteration=4))
+        _, _, views = _collect(bus, 4)  # goal 4 is new to the restored iteration 3: taken where view 3 was
+        assert (views[0].pose.x, views[0].pose.y) == pytest.approx((pose["x"], pose["y"]), abs=1e-6)
+        assert views[0].odometry.distance_m == pytest.approx(2.5)
+        bus.close()
+        session.close()
+    assert (tmp_path / "r1" / "s1" / "capture.json.bad").read_text().startswith('{"iteration": 4')
+    log = (tmp_path / "logs" / "capture.log").read_text()
+    assert "unreadable checkpoint set aside; resuming from its previous generation" in log
 
 
 def test_only_the_oracle_preset_publishes_the_simulators_masks(small_room, tiny_catalog):

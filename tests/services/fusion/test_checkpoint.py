@@ -43,10 +43,10 @@ def test_a_checkpoint_of_another_robot_scan_or_format_is_refused():
 def test_checkpoint_files_are_replaced_atomically(tmp_path, monkeypatch):
     path = checkpoint_path(str(tmp_path), "robot0", "scan/with odd:chars")
     assert path.name == "fusion.ckpt" and path.parent.parent.name == "robot0" and "/" not in path.parent.name
-    assert load_checkpoint(path, "robot0", "x") is None
+    assert load_checkpoint(path, "robot0", "x") == (None, [])
     save_checkpoint(path, "robot0", "x", {"a": 1})
     write_atomic(path, pack_state("robot0", "x", {"a": 2}))
-    assert load_checkpoint(path, "robot0", "x") == {"a": 2}
+    assert load_checkpoint(path, "robot0", "x") == ({"a": 2}, [])
     assert sorted(p.name for p in path.parent.iterdir()) == ["fusion.ckpt"]  # no temporary left
     monkeypatch.setenv("RECOMPOSE_CACHE", str(tmp_path / "cache"))
     assert checkpoint_root("") == tmp_path / "cache" / "state"
@@ -66,7 +66,7 @@ def test_restoring_a_checkpoint_gives_the_identical_state_and_continues_identica
     path = checkpoint_path(str(tmp_path), "r1", "s1")
     save_checkpoint(path, "r1", "s1", original.to_state())
     restored = SceneFusion(config)
-    restored.load_state(load_checkpoint(path, "r1", "s1"))
+    restored.load_state(load_checkpoint(path, "r1", "s1")[0])
     assert encode(restored.latest) == encode(original.latest)
     assert restored.iteration == views - 1 and restored.n_frames == original.n_frames
     assert pack_state("r1", "s1", restored.to_state()) == pack_state("r1", "s1", original.to_state())
@@ -77,3 +77,18 @@ def test_restoring_a_checkpoint_gives_the_identical_state_and_continues_identica
     assert encode(restored.finish_view(scan.view_done(views))) == encode(original.finish_view(scan.view_done(views)))
     with pytest.raises(ValueError, match="dense mode"):
         SceneFusion(FusionConfig(dense=not dense)).load_state(original.to_state())
+
+
+def test_a_corrupt_checkpoint_falls_back_to_the_generation_before(tmp_path):
+    path = checkpoint_path(str(tmp_path), "r1", "s1")
+    save_checkpoint(path, "r1", "s1", {"view": 1})
+    save_checkpoint(path, "r1", "s1", {"view": 2})
+    assert load_checkpoint(path, "r1", "s1") == ({"view": 2}, [])
+    assert sorted(p.name for p in path.parent.iterdir()) == ["fusion.ckpt", "fusion.ckpt.prev"]
+    path.write_bytes(path.read_bytes()[:7])  # cut short on disk
+    state, unusable = load_checkpoint(path, "r1", "s1")
+    assert state == {"view": 1}
+    assert len(unusable) == 1 and unusable[0].startswith("fusion.ckpt: ValueError: checkpoint does not parse")
+    path.with_name("fusion.ckpt.prev").write_bytes(b"\xc1")
+    state, unusable = load_checkpoint(path, "r1", "s1")
+    assert state is None and len(unusable) == 2
