@@ -104,8 +104,37 @@ class EmbeddedRouter:
 
     def __init__(self, listen: list[str] | None = None):
         self.listen = listen or [f"tcp/127.0.0.1:{free_port()}"]
-        self.session: zenoh.Session = open_session(TransportConfig(mode="router", connect=[],
-                                                                   listen=self.listen))
+        self.session: zenoh.Session = self._open()
+        self.restarts = 0
+        """Times :meth:`restart` brought the router back."""
+        self._on_reopen: list[Callable[[zenoh.Session], None]] = []
+
+    def _open(self) -> zenoh.Session:
+        return open_session(TransportConfig(mode="router", connect=[], listen=self.listen))
+
+    def on_reopen(self, declare: Callable[[zenoh.Session], None]) -> None:
+        """Call ``declare(session)`` each time :meth:`restart` has opened the router's new session
+        (what the owner declared on the old one is gone with it)."""
+        self._on_reopen.append(declare)
+
+    def restart(self, down_s: float = 1.0) -> None:
+        """Close the router, stay down ``down_s`` (every client loses its routes and whatever is
+        published meanwhile), and open it again on the same endpoints; clients reconnect by
+        themselves. A router crash and restart, as a deployment's would be."""
+        self.session.close()
+        time.sleep(down_s)
+        deadline = time.monotonic() + 10.0
+        while True:
+            try:
+                self.session = self._open()
+                break
+            except Exception:  # the port may still be held for a moment after the close
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self.restarts += 1
+        for declare in self._on_reopen:
+            declare(self.session)
 
     @property
     def endpoint(self) -> str:
@@ -196,7 +225,8 @@ class Stack:
             raise
         if self.policy.health_timeout_s > 0:
             self._health_labels = {self.health_key(spec): spec.label for spec in self.specs}
-            self._health_listener = self.router.session.declare_subscriber(f"{keys.ROOT}/health/**", self._on_health)
+            self._listen_for_health(self.router.session)
+            self.router.on_reopen(self._listen_for_health)
         self._monitor = threading.Thread(target=self._watch, name="stack-monitor", daemon=True)
         self._monitor.start()
         return self
@@ -220,6 +250,10 @@ class Stack:
         cls = service_class(spec.name)
         instance = f"{self.deployment.robot}-{spec.instance or '0'}" if cls.per_robot else spec.instance
         return keys.health(cls.name, instance)
+
+    def _listen_for_health(self, session: zenoh.Session) -> None:
+        """Watch every service's Health on ``session`` (the router's; again after it restarted)."""
+        self._health_listener = session.declare_subscriber(f"{keys.ROOT}/health/**", self._on_health)
 
     def _on_health(self, sample: zenoh.Sample) -> None:
         label = self._health_labels.get(str(sample.key_expr))

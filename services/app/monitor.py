@@ -19,13 +19,21 @@ import psutil
 from common import keys
 from common.codec import MessageError, decode
 from common.config import TransportConfig
-from common.messages import LocalisationCorrection, NavGoal, Recomposition, ScanDone, ViewDone
+from common.messages import Health, LocalisationCorrection, NavGoal, Recomposition, ScanDone, ViewDone
 from common.transport import Bus, open_session
 
 ROUTES = {keys.NAV_GOAL: NavGoal, keys.VIEW: ViewDone, keys.RECOMPOSITION: Recomposition,
           keys.SCAN_DONE: ScanDone, keys.LOCALISATION: LocalisationCorrection}
 SCAN_END_ANSWER = "ask:" + keys.SCAN_DONE
 """The inbox route of the planner's answers to the monitor's queries for the scan's end."""
+HEALTH = "health"
+"""The inbox route of every service's Health."""
+RECOVERY_COUNTERS = ("views_retaken", "goals_resent", "states_recovered", "views_resent",
+                     "views_refused_incomplete", "restored_announced", "scan_end_queried", "rejected",
+                     "expired", "expert_failures", "checkpoint_fallbacks", "checkpoint_failures",
+                     "write_failures", "writes_recovered", "unsegmented_frames")
+"""The Health counters that say a service retried, recovered or refused something (report.json's
+``recovered``)."""
 
 
 @dataclass
@@ -43,6 +51,9 @@ class ScanProgress:
     """Whether the scan's end came as an answer to the monitor's query (its message was lost)."""
     restarts: dict[str, int] = field(default_factory=dict)
     """Service restarts during the scan, by service label (the launcher's count)."""
+    recovered: dict[str, dict[str, int]] = field(default_factory=dict)
+    """What each service retried, recovered or refused (RECOVERY_COUNTERS of its Health, summed over its
+    restarts), by service and instance."""
     latest_recomposition: int = -1
     """Iteration of the latest recomposition seen."""
     peak_pss_bytes: int = 0
@@ -50,6 +61,19 @@ class ScanProgress:
     peak_rss_bytes: dict[str, int] = field(default_factory=dict)
     """Per-service peak RSS."""
     started: float = field(default_factory=time.monotonic)
+
+    def record_health(self, health: Health, banked: dict[str, dict[str, int]], uptimes: dict[str, float]) -> None:
+        """Take one Health into :attr:`recovered`: a service's counters start again at a restart
+        (its uptime goes back), so what its earlier run counted is ``banked`` and added."""
+        label = f"{health.service}/{health.instance}"
+        current = {name: int(health.counters.get(name, 0)) for name in RECOVERY_COUNTERS}
+        if health.uptime_s < uptimes.get(label, 0.0):
+            previous = self.recovered.get(label, {})
+            banked[label] = {name: previous.get(name, 0) for name in RECOVERY_COUNTERS}
+        uptimes[label] = health.uptime_s
+        earlier = banked.get(label, {})
+        total = {name: current[name] + earlier.get(name, 0) for name in RECOVERY_COUNTERS}
+        self.recovered[label] = {name: count for name, count in total.items() if count}
 
     def record(self, msg: NavGoal | ViewDone | Recomposition | ScanDone | LocalisationCorrection) -> None:
         """Take one of the loop's messages into account.
@@ -119,6 +143,9 @@ class ScanMonitor:
         self._bus = Bus(open_session(TransportConfig(connect=[endpoint])), robot, scan)
         for topic in ROUTES:
             self._bus.subscribe(keys.topic(robot, topic), topic, capacity=64)
+        self._bus.subscribe(f"{keys.ROOT}/health/**", HEALTH, capacity=64)
+        self._banked: dict[str, dict[str, int]] = {}
+        self._uptimes: dict[str, float] = {}
         self._scan_done_key = keys.topic(robot, keys.SCAN_DONE)
         self._query_period_s = scan_end_query_period_s
         self._next_query = time.monotonic() + scan_end_query_period_s
@@ -165,6 +192,13 @@ class ScanMonitor:
         delivery = self._bus.inbox.get(timeout=timeout_s)
         if delivery is None:
             return False
+        if delivery.route == HEALTH:
+            try:
+                health = decode(delivery.payload, Health)
+            except MessageError:
+                return True
+            self.progress.record_health(health, self._banked, self._uptimes)
+            return True
         answer = delivery.route == SCAN_END_ANSWER
         try:
             msg = decode(delivery.payload, ScanDone if answer else ROUTES[delivery.route])

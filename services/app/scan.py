@@ -204,6 +204,7 @@ def score(spec: SceneSpec, catalog, out: Path, progress: ScanProgress, wall_s: f
             "views": len(progress.views), "compute_s": progress.compute_s, "motion_s": progress.motion_s,
             "done_reason": progress.done.reason if progress.done else "",
             "restarts": dict(progress.restarts), "scan_end_by_query": progress.scan_end_by_query,
+            "recovered": {label: dict(counts) for label, counts in sorted(progress.recovered.items()) if counts},
             "trajectory": [[v.pose.x, v.pose.y, v.pose.yaw] for v in progress.views],
             "progress": iteration_progress(scorer, out / "recompositions.jsonl", progress),
             "peak_rss_mb": {k: v / 2**20 for k, v in sorted(progress.peak_rss_bytes.items())}}
@@ -269,8 +270,20 @@ def ros2_robot(config: DemoConfig, catalog_root: Path, spec_path: Path, out: Pat
     return RobotProcess(arguments, namespace="", log_path=out / "logs" / "sim-ros2.log")
 
 
-def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None) -> dict[str, Any]:
-    """Run one scan end to end; returns the report (also written to ``out/report.json``)."""
+def _both(first: Callable[[EmbeddedRouter], None] | None,
+          second: Callable[[EmbeddedRouter], None] | None) -> Callable[[EmbeddedRouter], None] | None:
+    """One ``on_router`` callback calling ``first`` then ``second`` (either may be None)."""
+    callbacks = [callback for callback in (first, second) if callback is not None]
+    if len(callbacks) < 2:
+        return callbacks[0] if callbacks else None
+    return lambda router: [callback(router) for callback in callbacks] and None
+
+
+def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None,
+             on_router: Callable[[EmbeddedRouter], None] | None = None) -> dict[str, Any]:
+    """Run one scan end to end; returns the report (also written to ``out/report.json``).
+    ``on_router`` is called with the embedded router once it is up, before any service starts (to
+    watch the scan from its first message, or to restart the router mid-scan)."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / TRUTH_LOG).unlink(missing_ok=True)  # a rerun into the same directory starts a new trajectory
@@ -281,7 +294,7 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
     try:
         progress = run_stack(deployment, service_specs(config.segmentation, config.workers), out, listen=config.listen,
                              timeout_s=config.timeout_s, on_progress=on_progress if robot is None else
-                             robot.watching(on_progress), on_router=robot.start if robot is not None else None)
+                             robot.watching(on_progress), on_router=_both(robot.start if robot else None, on_router))
     finally:
         if robot is not None:
             robot.close()

@@ -16,7 +16,7 @@ from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, NavGoal, NavStatus, RobotPose
 from common.transport import Bus, Publisher, open_session
-from services.app.launcher import RestartPolicy, ServiceSpec, Stack, StackError
+from services.app.launcher import EmbeddedRouter, RestartPolicy, ServiceSpec, Stack, StackError
 
 SUPPORT = str(Path(__file__).resolve().parents[2] / "support")
 ENV = {"PYTHONPATH": SUPPORT}
@@ -198,3 +198,25 @@ def test_sigterm_to_the_owner_of_a_stack_stops_its_services(tmp_path):
             owner.kill()
     assert code == 128 + signal.SIGTERM and "stopped by SIGTERM" in output
     assert not psutil.pid_exists(pids["goalecho"]), "the stack's service outlived its owner"
+
+
+def test_the_embedded_router_restarts_on_its_endpoint_and_clients_reconnect():
+    router = EmbeddedRouter()
+    declared = []
+    router.on_reopen(declared.append)
+    client = open_session(TransportConfig(connect=[router.endpoint]))
+    try:
+        received = []
+        subscriber = router.session.declare_subscriber("chaos/test", lambda s: received.append(s))
+        router.restart(down_s=0.5)
+        assert declared == [router.session] and router.restarts == 1
+        subscriber = router.session.declare_subscriber("chaos/test", lambda s: received.append(s.payload.to_bytes()))
+        deadline = time.monotonic() + 15
+        while not received and time.monotonic() < deadline:  # the client reconnects by itself
+            client.put("chaos/test", b"again")
+            time.sleep(0.2)
+        assert b"again" in received
+        subscriber.undeclare()
+    finally:
+        client.close()
+        router.close()

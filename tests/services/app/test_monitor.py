@@ -26,3 +26,16 @@ def test_a_resent_goal_and_a_recaptured_view_count_once():
     # view 0 -> goal 1 (first sent at 6.5) and the last view (recaptured at 14.0) -> ScanDone
     assert progress.compute_s == pytest.approx(0.5 + 0.25)
     assert progress.compute_s_until(0) == pytest.approx(0.5) and progress.compute_s_until(1) == pytest.approx(0.75)
+
+
+def test_recovery_counters_add_up_across_a_service_restart():
+    from common.messages import Health
+
+    progress, banked, uptimes = ScanProgress(), {}, {}
+    health = lambda uptime, **counters: Health(service="planner", instance="robot0-0", uptime_s=uptime,  # noqa: E731
+                                               counters={"received": 40, **counters})
+    progress.record_health(health(4.0, goals_resent=1), banked, uptimes)
+    progress.record_health(health(6.0, goals_resent=2), banked, uptimes)
+    progress.record_health(health(1.0, views_retaken=1), banked, uptimes)  # restarted: its counters start again
+    progress.record_health(health(3.0, views_retaken=1, goals_resent=1), banked, uptimes)
+    assert progress.recovered == {"planner/robot0-0": {"goals_resent": 3, "views_retaken": 1}}
