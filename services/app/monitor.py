@@ -31,7 +31,7 @@ HEALTH = "health"
 RECOVERY_COUNTERS = ("views_retaken", "goals_resent", "states_recovered", "views_resent",
                      "views_refused_incomplete", "restored_announced", "scan_end_queried", "rejected",
                      "expired", "expert_failures", "checkpoint_fallbacks", "checkpoint_failures",
-                     "write_failures", "writes_recovered", "unsegmented_frames")
+                     "write_failures", "writes_recovered", "unsegmented_frames", "steps_held")
 """The Health counters that say a service retried, recovered or refused something (report.json's
 ``recovered``)."""
 

@@ -256,6 +256,7 @@ class CaptureService(Service):
                     break
                 if not last:
                     seqs.append(take())
+                    self._status(goal, "moving")  # still under way: the planner's wait for an answer starts again
         for _ in range(self.config.frames_per_view):
             if seqs and self.backend.exhausted:
                 break  # a recording's end: the view has what was left

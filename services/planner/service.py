@@ -56,7 +56,12 @@ class PlannerConfig(ScanLoopConfig):
     goal_resend_s: float = 5.0
     """A NavGoal that no NavStatus has answered after this long is sent again, seconds: a goal, or
     its answers, published before their routes existed are otherwise lost for good (capture
-    answers a repeat of its last goal by sending that view's frames again)."""
+    answers a repeat of its last goal by sending that view's frames again). A "moving" status
+    starts the wait again; only "reached" or "failed" ends it (a capture killed on the way)."""
+    expert_wait_s: float = 120.0
+    """A scene state that comes while an expert pool has no live worker (one restarting) waits this
+    long for one before the step goes on without that expert, seconds: a restart must not cost
+    the recomposition its objects."""
     state_watchdog_s: float = 60.0
     """After capture answered goal k, SceneState k must come within this long, seconds. Otherwise
     the planner asks fusion for its latest state: if fusion has view k (its state was lost on the
@@ -118,7 +123,10 @@ class PlannerService(Service):
         self.last_goal: NavGoal | None = None
         self.awaiting_state: tuple[NavGoal, float] | None = None
         """The goal capture has answered and when, until the SceneState of its view arrives."""
+        self.held: tuple[SceneState, float] | None = None
+        """A state whose step waits for an expert worker, and since when (see hold_for_experts)."""
         self.every(min(self.config.state_watchdog_s / 4, 5.0), self.check_state_arrives)
+        self.every(self.config.start_check_period_s, self.step_held)
         self.every(self.config.start_check_period_s, self.check_start)
         self.every(self.config.goal_resend_s / 4, self.resend_unanswered_goal)
         event(self.log, logging.INFO, "configured", method=self.config.method, max_views=self.config.max_views)
@@ -156,7 +164,9 @@ class PlannerService(Service):
 
     def on_status(self, status: NavStatus) -> None:
         if self.unanswered is not None and status.iteration == self.unanswered[0].iteration:
-            self.unanswered = None
+            # "reached"/"failed" answer the goal; "moving" says it is under way (capture says so on every
+            # leg), so the wait starts again: a capture that dies on the way falls silent and gets it again
+            self.unanswered = None if status.state != "moving" else (self.unanswered[0], time.monotonic())
         if self.last_goal is not None and status.iteration == self.last_goal.iteration and status.state != "moving":
             self.awaiting_state = (self.last_goal, time.monotonic())
         self.loop.on_status(status)
@@ -196,6 +206,31 @@ class PlannerService(Service):
         self.awaiting_state = (goal, time.monotonic())
         self.send_goal(goal)
         return True
+
+    def hold_for_experts(self, state: SceneState) -> bool:
+        """Whether to hold the step of ``state`` because an expert pool has no live worker (see
+        ``expert_wait_s``); a held state is stepped by :meth:`step_held` once one is back (a newer
+        state replaces it, the wait runs from the first)."""
+        missing = [pool.service for pool in (self.perception, self.retrieval) if not pool.workers()]
+        now = time.monotonic()
+        since = self.held[1] if self.held is not None else now
+        if not missing or now - since >= self.config.expert_wait_s:
+            if missing:
+                event(self.log, logging.WARNING, "no expert worker came back: stepping without it",
+                      missing=missing, waited_s=round(now - since, 1))
+            self.held = None
+            return False
+        if self.held is None:
+            self.counters["steps_held"] += 1
+            event(self.log, logging.WARNING, "no live expert worker: holding the step until one is back",
+                  iteration=state.iteration, missing=missing)
+        self.held = (state, since)
+        return True
+
+    def step_held(self) -> None:
+        """Step a state held for an expert worker (see :meth:`hold_for_experts`)."""
+        if self.held is not None:
+            self.on_state(self.held[0])
 
     def on_operator(self, command: OperatorCommand) -> None:
         """An operator's stop ends the scan: ScanDone now, and no goal after it (capture has
@@ -243,6 +278,8 @@ class PlannerService(Service):
     def on_state(self, state: SceneState) -> None:
         self.started_scan = True
         if self.view_missing(state):
+            return
+        if self.hold_for_experts(state):
             return
         if self.awaiting_state is not None and state.iteration >= self.awaiting_state[0].iteration:
             self.awaiting_state = None

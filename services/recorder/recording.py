@@ -38,6 +38,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from common.codec import HEADER_KEYS, Message
+from services.recorder.spool import SpooledFile
 
 if TYPE_CHECKING:
     from google.protobuf.descriptor import Descriptor, FileDescriptor
@@ -108,7 +109,8 @@ class McapRecording:
     def __init__(self, path: Path, chunk_size: int = 1 << 20):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._file = SpooledFile(self.path)
+        """Through memory: a full disk delays the recording, it does not lose it (services.recorder.spool)."""
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="recompose")
         self._schemas: dict[str, int] = {}
@@ -179,19 +181,27 @@ class McapRecording:
         self._unflushed += 1
         self.flush()
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes recorded and not yet on disk (the disk refused them so far)."""
+        return self._file.pending_bytes
+
     def flush(self) -> None:
-        """Write the chunk in progress to disk (no-op when nothing new came)."""
+        """Write the chunk in progress to disk, with what an earlier flush could not write; OSError
+        when the disk refuses it (it stays in memory for the next flush)."""
         if self._unflushed and not self.closed:
             self._writer.flush()
             self._unflushed = 0
+        if not self._file.closed:
+            self._file.flush()
 
     def close(self) -> None:
-        """Write the summary and footer and close the file."""
-        if self.closed:
-            return
-        self._writer.finish()
+        """Write the summary and footer and close the file; OSError when the disk refuses the rest
+        (the recording is finished in memory: close again to write it)."""
+        if not self.closed:
+            self._writer.finish()
+            self.closed = True
         self._file.close()
-        self.closed = True
 
 
 @dataclass(frozen=True)

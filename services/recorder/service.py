@@ -49,10 +49,12 @@ from services.recorder.recording import (
     FIRST_SEGMENT,
     SCAN_METADATA,
     McapRecording,
+    recorded_messages,
     recording_identity,
     segment_path,
     segment_paths,
 )
+from services.recorder.spool import SpooledFile
 from services.recorder.topdown import topdown_png
 
 ITERATIONS = "recompositions.jsonl"
@@ -89,20 +91,42 @@ def scan_identity(deployment: DeploymentConfig) -> dict[str, str]:
             "message_versions": json.dumps(schema.versions(), sort_keys=True)}
 
 
-def earlier_iterations(path: Path, scan: str) -> list[dict[str, Any]]:
-    """The lines of ``path`` (recompositions.jsonl) recorded for ``scan``; [] when it is another scan's."""
+def earlier_iterations(path: Path, scan: str) -> tuple[list[dict[str, Any]], int]:
+    """The lines of ``path`` (recompositions.jsonl) recorded for ``scan`` ([] when it is another
+    scan's), and how many lines could not be read (cut short by a crash, damaged on disk)."""
     if not path.is_file():
-        return []
-    lines = []
-    for text in path.read_text().splitlines():
+        return [], 0
+    lines, unreadable = [], 0
+    for text in path.read_text(errors="replace").splitlines():
         try:
             record = json.loads(text)
-        except json.JSONDecodeError:
-            continue  # a line cut short by a crash
+            if not isinstance(record, dict) or "iteration" not in record:
+                raise ValueError("not a recomposition line")
+        except ValueError:
+            unreadable += 1
+            continue
         if record.get("scan") != scan:
-            return []
+            return [], 0
         lines.append(record)
-    return lines
+    return lines, unreadable
+
+
+def recorded_iterations(first: Path, scan: str) -> list[dict[str, Any]]:
+    """The recompositions.jsonl lines of every Recomposition of ``scan`` the recording starting at
+    ``first`` holds (its other copy), one per iteration (the latest), in order."""
+    by_iteration: dict[int, dict[str, Any]] = {}
+    if not first.is_file():
+        return []
+    for recorded in recorded_messages(first):
+        if recorded.type_name != Recomposition.__name__:
+            continue
+        try:
+            recomposition = decode(recorded.payload, Recomposition)
+        except MessageError:
+            continue
+        if recomposition.header.scan == scan:
+            by_iteration[recomposition.iteration] = iteration_json(recomposition)
+    return [by_iteration[k] for k in sorted(by_iteration)]
 
 
 class RecorderService(Service):
@@ -120,8 +144,12 @@ class RecorderService(Service):
         except CatalogNotFound as exc:
             self.catalog = None
             event(self.log, logging.WARNING, "no catalog: scene.glb will show boxes", error=str(exc))
-        self.iterations = earlier_iterations(self.out / ITERATIONS, self.scan)
-        self.iteration_file = open(self.out / ITERATIONS, "a" if self.iterations else "w")  # noqa: SIM115
+        self.iterations = self.restore_iterations()
+        self.iteration_file = SpooledFile(self.out / ITERATIONS, append=bool(self.iterations))
+        self._disk_failing = False
+        """The last write to disk failed (see :meth:`write_out`)."""
+        self._outputs_due: tuple[bytes, bytes, bytes] | None = None
+        """The scan outputs (scene.glb, topdown.png, recomposition.json) still to be written."""
         self.recording = McapRecording(self.next_segment())
         self.recording.add_metadata(SCAN_METADATA, scan_identity(self.deployment))
         self.recording.add_attachment("deployment.json", "application/json",
@@ -134,9 +162,26 @@ class RecorderService(Service):
         self.handlers = {Recomposition: self.on_recomposition, SceneState: self.on_state, NavGoal: self.goals.append,
                          ViewDone: self.views.append, ScanDone: self.on_done}
         self.subscribe_raw(keys.topic(self.robot, "**"), self.on_raw, capacity=256)
-        self.every(self.config.flush_period_s, self.recording.flush)
+        self.every(self.config.flush_period_s, self.write_out)
         self.every(self.config.scan_end_query_period_s, self.ask_for_scan_end)
         event(self.log, logging.INFO, "recording", path=str(self.recording.path))
+
+    def restore_iterations(self) -> list[dict[str, Any]]:
+        """This scan's recompositions so far: recompositions.jsonl's lines — or, when some of them
+        cannot be read, the recording's own copy of them (its segments), with a warning, when that
+        holds more — rewritten so the file is whole again."""
+        path = self.out / ITERATIONS
+        lines, unreadable = earlier_iterations(path, self.scan)
+        if not unreadable:
+            return lines
+        recorded = recorded_iterations(self.out / FIRST_SEGMENT, self.scan)
+        self.counters["checkpoint_fallbacks"] += 1
+        if len(recorded) > len(lines):
+            lines = recorded
+        write_atomic(path, "".join(json.dumps(line) + "\n" for line in lines).encode())
+        event(self.log, logging.WARNING, f"{ITERATIONS} had unreadable lines: rebuilt", unreadable=unreadable,
+              iterations=len(lines), source="the recording" if lines is recorded else ITERATIONS)
+        return lines
 
     def next_segment(self) -> Path:
         """Where to record: the next segment of this scan's recording when ``out_dir`` holds one
@@ -208,8 +253,8 @@ class RecorderService(Service):
         self.recomposition = recomposition
         record = iteration_json(recomposition)
         self.iterations.append(record)
-        self.iteration_file.write(json.dumps(record) + "\n")
-        self.iteration_file.flush()
+        self.iteration_file.write((json.dumps(record) + "\n").encode())
+        self.write_out()
 
     def on_done(self, done: ScanDone) -> None:
         """Close the recording (the outcome as metadata, recomposition.json and topdown.png as
@@ -224,22 +269,55 @@ class RecorderService(Service):
         try:  # the recording is closed whatever happens, so it keeps its summary
             topdown = topdown_png(self.grid, recomposition, self.goals, self.views)
             final = recomposition_file(recomposition)
-            self.recording.add_metadata(f"{SCAN_METADATA}.scan_done", {
-                "iterations": str(done.iterations), "reason": done.reason, "objects": str(len(recomposition.objects)),
-                "raw_messages": str(self.recording.messages),
-                "foxglove_messages": str(self.recording.foxglove_messages)})
-            self.recording.add_attachment("recomposition.json", "application/json", final)
-            self.recording.add_attachment("topdown.png", "image/png", topdown)
+            self._outputs_due = (scene_glb(recomposition, self.catalog), topdown, final)
+            try:
+                self.recording.add_metadata(f"{SCAN_METADATA}.scan_done", {
+                    "iterations": str(done.iterations), "reason": done.reason,
+                    "objects": str(len(recomposition.objects)), "raw_messages": str(self.recording.messages),
+                    "foxglove_messages": str(self.recording.foxglove_messages)})
+                self.recording.add_attachment("recomposition.json", "application/json", final)
+                self.recording.add_attachment("topdown.png", "image/png", topdown)
+            except OSError:
+                pass  # recorded in memory all the same: write_out writes it once the disk takes it
         finally:
-            self.recording.close()
-            self.iteration_file.close()
-        write_atomic(self.out / "scene.glb", scene_glb(recomposition, self.catalog))
-        write_atomic(self.out / "topdown.png", topdown)
-        write_atomic(self.out / "recomposition.json", final)
-        event(self.log, logging.INFO, "scan outputs written", out=str(self.out), reason=done.reason,
-              iterations=done.iterations, objects=len(recomposition.objects), messages=self.recording.messages)
+            self.write_out()
+        if self._outputs_due is None:
+            event(self.log, logging.INFO, "scan outputs written", out=str(self.out), reason=done.reason,
+                  iterations=done.iterations, objects=len(recomposition.objects), messages=self.recording.messages)
+
+    def write_out(self) -> None:
+        """Put on disk what is recorded (the MCAP, recompositions.jsonl) and, once the scan is done,
+        close them and write the outputs (recomposition.json last). A disk that refuses (full) loses
+        nothing: what it refused stays in memory (services.recorder.spool), the failure is logged
+        and counted once per outage (``write_failures``), and each flush period tries again until
+        it succeeds (``writes_recovered``)."""
+        try:
+            if self.finished:
+                self.recording.close()
+                self.iteration_file.close()
+            else:
+                self.recording.flush()
+                self.iteration_file.flush()
+            if self._outputs_due is not None:
+                glb, topdown, final = self._outputs_due
+                write_atomic(self.out / "scene.glb", glb)
+                write_atomic(self.out / "topdown.png", topdown)
+                write_atomic(self.out / "recomposition.json", final)
+                self._outputs_due = None
+        except OSError as exc:
+            if not self._disk_failing:
+                self._disk_failing = True
+                self.counters["write_failures"] += 1
+                event(self.log, logging.ERROR, "cannot write to disk: keeping the recording in memory and "
+                      "trying again", out=str(self.out), error=str(exc),
+                      pending_bytes=self.recording.pending_bytes + self.iteration_file.pending_bytes)
+            return
+        if self._disk_failing:
+            self._disk_failing = False
+            self.counters["writes_recovered"] += 1
+            event(self.log, logging.WARNING, "written to disk again: nothing was lost", out=str(self.out))
 
     def on_stop(self) -> None:
-        if hasattr(self, "recording") and not self.finished:
-            self.recording.close()
-            self.iteration_file.close()
+        if hasattr(self, "recording"):
+            self.finished = True
+            self.write_out()

@@ -60,6 +60,15 @@ def lost(goal: NavGoal, service: Service) -> bool:
     return True
 
 
+def dies_moving(goal: NavGoal, service: Service) -> bool:
+    """Whether ``service`` dies on the way to this goal (it only said "moving"): the first goal 1
+    under ``STUB_CAPTURE_DIES_MOVING``."""
+    if goal.iteration != 1 or "STUB_CAPTURE_DIES_MOVING" not in os.environ or getattr(service, "died_moving", False):
+        return False
+    service.died_moving = True
+    return True
+
+
 class StubCapture(Service):
     name = "capture-stub"
 
@@ -79,6 +88,9 @@ class StubCapture(Service):
     def on_goal(self, goal: NavGoal) -> None:
         if lost(goal, self):
             return
+        if dies_moving(goal, self):
+            self.status.put(NavStatus(iteration=goal.iteration, state="moving", pose=RobotPose(0.6, 0.6, 0.0)))
+            return
         pose = goal.target if len(goal.path) else RobotPose(0.6, 0.6, 0.0)
         self.status.put(NavStatus(iteration=goal.iteration, state="reached", pose=pose))
         self.views.put(ViewDone(iteration=goal.iteration, pose=pose))
@@ -95,7 +107,7 @@ class StubFusion(Service):
         self.subscribe(keys.NAV_GOAL, NavGoal, self.on_goal)
 
     def on_goal(self, goal: NavGoal) -> None:
-        if lost(goal, self):
+        if lost(goal, self) or dies_moving(goal, self):
             return
         drop = os.environ.get("STUB_FUSION_DROPS_VIEW")
         if drop is not None and goal.iteration == int(drop) and not getattr(self, "dropped", False):

@@ -92,6 +92,45 @@ def test_a_goal_nobody_answered_is_sent_again(tiny_catalog, tmp_path):
     assert seen[keys.SCAN_DONE][0].iterations == 2
 
 
+def test_a_goal_whose_capture_died_on_the_way_is_sent_again(tiny_catalog, tmp_path):
+    """A "moving" status is no answer: capture killed on the way says nothing more, and the goal
+    is sent again goal_resend_s after it (the scan stalled here before)."""
+    env = {**_env(tiny_catalog, tmp_path), "STUB_CAPTURE_DIES_MOVING": "1"}
+    with Stack(_deployment(tiny_catalog.root), _specs(0.0, {}), restart=False, extra_env=env) as stack:
+        seen = _watch(stack, tmp_path / "go")
+        log = (stack.log_dir / "planner.log").read_text()
+    assert "no status for goal; sending it again iteration=1" in log
+    assert sorted(g.iteration for g in seen[keys.NAV_GOAL]) == [0, 1, 1]
+    assert seen[keys.SCAN_DONE][0].iterations == 2
+
+
+def test_a_step_waits_for_an_expert_pool_with_no_live_worker():
+    """A state that comes while a pool's only worker restarts is held, not stepped without it
+    (the recomposition would lose its objects), until one is back or expert_wait_s has passed."""
+    import logging
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from common.messages import SceneState
+    from services.planner.service import PlannerConfig, PlannerService
+
+    live = {"perception": ["w0"], "retrieval": []}
+    pool = lambda name: SimpleNamespace(service=name, workers=lambda: live[name])  # noqa: E731
+    planner = SimpleNamespace(perception=pool("perception"), retrieval=pool("retrieval"), held=None,
+                              config=PlannerConfig(expert_wait_s=0.3), counters=Counter(),
+                              log=logging.getLogger("test"))
+    first, second = SceneState(iteration=1), SceneState(iteration=2)
+    assert PlannerService.hold_for_experts(planner, first) and planner.held[0] is first
+    assert PlannerService.hold_for_experts(planner, second) and planner.held[0] is second  # the newer one
+    assert planner.counters["steps_held"] == 1
+    live["retrieval"] = ["w0"]  # back
+    assert not PlannerService.hold_for_experts(planner, second) and planner.held is None
+    live["retrieval"] = []
+    assert PlannerService.hold_for_experts(planner, first)
+    time.sleep(0.35)  # none came back within expert_wait_s: stepped without it
+    assert not PlannerService.hold_for_experts(planner, first) and planner.held is None
+
+
 def test_an_operators_stop_ends_the_scan_with_no_goal_after_it(tiny_catalog, tmp_path):
     env = _env(tiny_catalog, tmp_path)
     with Stack(_deployment(tiny_catalog.root), _specs(0.0, {}), restart=False, extra_env=env) as stack:
