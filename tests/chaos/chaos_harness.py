@@ -97,6 +97,8 @@ class Scene:
     endpoint: str
     session: zenoh.Session
     """The watch's own client session on the demo's router (for a fault that publishes)."""
+    scan: str
+    """The scan id the loop's messages carry."""
 
 
 @dataclass
@@ -171,6 +173,34 @@ def kill(name: str, service: str, trigger: Callable[[str, int], bool],
     return Fault(name, trigger, await_restart, immediate=immediate)
 
 
+def pause(name: str, service: str, trigger: Callable[[str, int], bool], pause_s: float = 30.0) -> Fault:
+    """SIGSTOP ``service`` at ``trigger`` and SIGCONT it ``pause_s`` later (a hung process: its
+    liveliness token and sessions stay, it answers nothing). Its detail: the pid paused."""
+    stopped: dict[str, int] = {}
+
+    def immediate() -> int:
+        stopped["pid"] = signal_service(service, signal.SIGSTOP)()
+        return stopped["pid"]
+
+    def resume(scene: Scene) -> int:
+        time.sleep(pause_s)
+        os.kill(stopped["pid"], signal.SIGCONT)
+        return stopped["pid"]
+
+    return Fault(name, trigger, resume, immediate=immediate)
+
+
+def restart_router(name: str, trigger: Callable[[str, int], bool], down_s: float = 2.0) -> Fault:
+    """Close the demo's router at ``trigger`` and open it again ``down_s`` later on its endpoint."""
+
+    def restart(scene: Scene) -> float:
+        started = time.monotonic()
+        scene.router.restart(down_s)
+        return time.monotonic() - started
+
+    return Fault(name, trigger, restart)
+
+
 class ScanWatch:
     """Listens on the demo's router for the loop's messages and fires its fault once."""
 
@@ -184,6 +214,7 @@ class ScanWatch:
         self._subscribers: list = []
         self._thread: threading.Thread | None = None
         self._router: EmbeddedRouter | None = None
+        self.scan = ""
 
     def attach(self, router: EmbeddedRouter) -> None:
         """Open the listening session on the router, just up."""
@@ -197,10 +228,11 @@ class ScanWatch:
 
     def _on_message(self, kind: str, msg_type: type, sample: zenoh.Sample) -> None:
         try:
-            iteration = decode(sample.payload.to_bytes(), msg_type).iteration
+            msg = decode(sample.payload.to_bytes(), msg_type)
         except MessageError:
             return  # a case's own bad payloads
-        self._event(kind, iteration)
+        self.scan = msg.header.scan
+        self._event(kind, msg.iteration)
 
     def _event(self, kind: str, value: int) -> None:  # on Zenoh's thread: no Zenoh call, no wait
         with self._lock:
@@ -213,7 +245,7 @@ class ScanWatch:
                 self.fault.error = exc
                 self.fault.finished.set()
                 return
-        scene = Scene(self._router, self.out, self.endpoint, self._session)
+        scene = Scene(self._router, self.out, self.endpoint, self._session, self.scan)
         self._thread = threading.Thread(target=self._act, args=(scene, immediate), daemon=True, name="chaos-fault")
         self._thread.start()
 

@@ -1,0 +1,71 @@
+"""Chaos: a hung process and a lost router during a real distributed scan (issue 20).
+
+A hung process is SIGSTOPped for 30 s and then SIGCONTed (its liveliness token stays: nothing
+tells the others it is gone, its peers' calls and messages go unanswered): fusion in the middle
+of a view, the perception worker as the planner's expert calls reach it. The router is closed
+and opened again on its endpoint (every message published meanwhile is lost, every client
+reconnects by itself) after a goal, in the middle of a view, and at the scan's end (its last
+recomposition, with the ScanDone right behind it). Each scan must end normally with its objects
+within the undisturbed spread.
+"""
+
+from __future__ import annotations
+
+import pytest
+from chaos_harness import (
+    FAULT_AT_VIEW,
+    LAST_VIEW,
+    assert_scan_completed,
+    counted,
+    mid_view,
+    on,
+    pause,
+    restart_router,
+    run_scan,
+)
+
+PAUSES = {
+    "fusion": (lambda: pause("SIGSTOP fusion 30 s mid-view", "fusion", mid_view(FAULT_AT_VIEW)),
+               "SIGCONT: fusion takes the frames and the view queued for it; the planner waits (state "
+               "watchdog 60 s), capture's goal answered"),
+    "perception": (lambda: pause("SIGSTOP the perception worker 30 s in the planner's call", "perception",
+                                 on("view", FAULT_AT_VIEW)),
+                   "the planner's call times out and is retried; the step goes on without the expert "
+                   "(counted) and the next views' calls reach the resumed worker"),
+}
+ROUTER = {
+    "after-goal": (on("goal", FAULT_AT_VIEW), "the goal's answers lost: the planner resends the unanswered goal, "
+                                              "capture resends the view"),
+    "mid-view": (mid_view(FAULT_AT_VIEW), "the view's frames lost: fusion refuses the view once, the planner "
+                                          "resends its goal, capture resends the frames"),
+    "scan-end": (on("recomposition", LAST_VIEW), "the ScanDone lost: the recorder and the runner ask the planner "
+                                                 "for the scan's end"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("service", sorted(PAUSES))
+def test_a_hung_process_for_30_s(tiny_catalog, tmp_path, baselines, fault_table, service):
+    build, recovered_by = PAUSES[service]
+    fault = build()
+    result = run_scan(tiny_catalog, tmp_path / "paused", fault)
+    assert_scan_completed(result)
+    assert result.report["restarts"] == {}  # 30 s is not long enough to look dead (Health timeout 180 s)
+    baselines.assert_within_spread(result)
+    fault_table.add(f"sigstop-{service}", fault.name, f"{recovered_by} ({counted(result.report)})", result,
+                    baselines)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("when", sorted(ROUTER))
+def test_the_router_restarted_mid_scan(tiny_catalog, tmp_path, baselines, fault_table, when):
+    trigger, recovered_by = ROUTER[when]
+    fault = restart_router(f"router restarted ({when})", trigger)
+    result = run_scan(tiny_catalog, tmp_path / "restarted", fault)
+    assert_scan_completed(result)
+    assert result.report["restarts"] == {}
+    baselines.assert_within_spread(result)
+    fault_table.add(f"router-{when}", fault.name, f"{recovered_by} ({counted(result.report)})", result, baselines,
+                    router_down_s=round(fault.detail, 2))
