@@ -49,7 +49,7 @@ test-all: setup
 	$(PY) -m pytest -q
 
 bench: setup
-	@for b in transport sim fusion segmentation perception retrieval planner robot localisation; do $(VENV)/bin/recompose bench $$b --json; done
+	@for b in transport soak sim fusion segmentation perception retrieval planner robot localisation; do $(VENV)/bin/recompose bench $$b --json; done
 
 # ruff's linter only: the code keeps its own line breaks (ruff format would rewrap it).
 lint: setup

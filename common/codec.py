@@ -304,6 +304,8 @@ def _kinds() -> tuple[str, ...]:
 
 _KIND = _kinds()
 """msgpack kind of each first byte: int, map, array, str, nil, bool, bin, ext, float, invalid."""
+_BIN_LENGTH_BYTES = {0xC4: 1, 0xC5: 2, 0xC6: 4}
+"""The width of a bin's length after its first byte (bin 8, bin 16, bin 32)."""
 
 
 @dataclass(frozen=True)
@@ -376,6 +378,7 @@ class _Reader:
                                           max_bin_len=max_bin_len, max_str_len=4 * MAX_STRING_CHARS,
                                           max_array_len=0, max_map_len=0, max_ext_len=0)
         self._unpacker.feed(self._bytes)
+        self._max_bin_len = max_bin_len
         self.items_left = self.max_items = max_items
 
     def kind(self, path: str) -> str:
@@ -418,6 +421,23 @@ class _Reader:
             _fail(path, f"expected a scalar, got a msgpack {kind}")
         return self._unpacker.unpack()
 
+    def binary(self, path: str) -> memoryview:
+        """The next item, which must be a bin, as a view of the payload (no copy: a frame's
+        arrays are megabytes)."""
+        offset = self._unpacker.tell()
+        kind = self.kind(path)
+        if kind != "bin":
+            _fail(path, f"expected bin, got a msgpack {kind}")
+        width = _BIN_LENGTH_BYTES[self._bytes[offset]]
+        start = offset + 1 + width
+        length = int.from_bytes(self._bytes[offset + 1:start], "big")
+        if length > self._max_bin_len:
+            _fail(path, f"a bin of {length} bytes exceeds the type's {self._max_bin_len}")
+        if start + length > len(self._bytes):
+            _fail(path, "payload ends early")
+        self._unpacker.skip()
+        return self._bytes[start:start + length]
+
     def key(self, path: str) -> str:
         """The next map key, which must be a str."""
         kind = self.kind(path)
@@ -445,8 +465,6 @@ def _check_array(raw: dict, spec: ArraySpec, dims: dict[str, int], path: str) ->
     if count > MAX_ARRAY_ELEMENTS:
         _fail(path, f"{count} elements exceed the cap of {MAX_ARRAY_ELEMENTS}")
     data = raw["data"]
-    if not isinstance(data, bytes):
-        _fail(path, f"data must be bin, got {type(data).__name__}")
     if len(data) != count * expected.itemsize:
         _fail(path, f"shape {shape} of {expected.str} needs {count * expected.itemsize} bytes, "
                     f"got {len(data)}")
@@ -480,6 +498,8 @@ def _read_array(reader: _Reader, spec: ArraySpec, dims: dict[str, int], path: st
             if count != ndim:
                 _fail(path, f"expected a shape of {ndim} dims {spec.shape}, got {count} dims")
             raw[key] = [reader.scalar(f"{path}.shape") for _ in range(count)]
+        elif key == "data":
+            raw[key] = reader.binary(f"{path}.data")
         else:
             raw[key] = reader.scalar(f"{path}.{key}")
     return _check_array(raw, spec, dims, path)

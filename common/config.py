@@ -57,6 +57,11 @@ class TransportConfig:
     """Largest Zenoh message this process takes in, bytes (Zenoh's own default is 1 GiB): the
     codec's largest legal message (256 MiB) plus room for Zenoh's framing, so nothing bigger is
     even buffered; a zenoh config file's smaller value is kept."""
+    shared_memory_bytes: int = 32 * 1024 * 1024
+    """Zenoh shared memory this process publishes its large messages (frames, fusion states,
+    recompositions) from, bytes; 0 turns shared memory off, sending and receiving. Between
+    processes of one machine (Docker: containers sharing ``ipc``) a frame then crosses the router
+    as a reference instead of being copied through TCP; elsewhere Zenoh copies it as usual."""
 
 
 @dataclass

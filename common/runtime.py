@@ -42,7 +42,7 @@ from common.logs import event
 from common.messages import Health, Heartbeat
 from common.rpc import RpcCancelled, WorkerPool, reply_error, reply_ok
 from common.rpc_messages import Probe, ProbeReply
-from common.transport import Bus, Delivery, Publisher, open_session
+from common.transport import Bus, Delivery, Publisher, SharedMemory, open_session
 
 
 class BadRequest(ValueError):
@@ -218,7 +218,8 @@ class Service:
 
     def start(self, bus: Bus | None = None) -> None:
         """Open the session (or use ``bus``), configure, declare liveliness, go live."""
-        self.bus = bus or Bus(open_session(self.deployment.transport), self.robot, self.scan)
+        transport = self.deployment.transport
+        self.bus = bus or Bus(open_session(transport), self.robot, self.scan, shared_memory=SharedMemory.of(transport))
         self.configure()
         if not self.per_robot:
             self.serve("probe", Probe, self._probe)

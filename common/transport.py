@@ -11,7 +11,8 @@ Rules this module enforces so services do not have to remember them:
   FIFO channel, drained by a pump thread of ours into the service's bounded :class:`Inbox`
   (a full inbox blocks the pump, which back-pressures Zenoh instead of dropping);
 - large samples (frames, clouds) are published with congestion control BLOCK, because DROP
-  silently loses large fragmented messages, at a low priority;
+  silently loses large fragmented messages, at a low priority, and from Zenoh shared memory
+  (:class:`SharedMemory`) so a local subscriber maps them instead of receiving a copy;
 - control messages (the scan loop's goals, statuses, views, recompositions and its end: losing
   one stalls the scan) are published reliably, with BLOCK, express and the highest interactive
   priority, so they overtake frames instead of being dropped behind them (large or not: Zenoh
@@ -51,6 +52,13 @@ def zenoh_config(transport: TransportConfig) -> zenoh.Config:
     if transport.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(transport.listen)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(bool(transport.multicast_scouting)))
+    if transport.shared_memory_bytes < 0:
+        raise ValueError(f"transport.shared_memory_bytes: expected >= 0 (0 = off), got {transport.shared_memory_bytes}")
+    if not transport.shared_memory_bytes:
+        config.insert_json5("transport/shared_memory/enabled", "false")
+    # Zenoh's own optimisation copies every payload over 3 KiB into a 16 MiB pool of each process;
+    # only the large messages gain from shared memory, and those come from SharedMemory's pool.
+    config.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     if transport.max_message_bytes < 1024:
         raise ValueError(f"transport.max_message_bytes: expected >= 1024, got {transport.max_message_bytes}")
     configured = json.loads(config.get_json("transport/link/rx/max_message_size"))
@@ -178,15 +186,72 @@ def start_pump(channel: Any, inbox: Inbox, route: Any, unwrap: Callable[[Any], D
     return thread
 
 
+class SharedMemory:
+    """A pool of Zenoh shared memory that a process's large payloads are published from.
+
+    A payload copied into the pool crosses to subscribers on the same machine, the router
+    included, as a reference (Zenoh copies it for a remote one, as for any payload). The pool is
+    made on the first payload that needs it; a payload the pool cannot take now (full, or too
+    big) goes as plain bytes, as does every payload once the pool could not be made (e.g. a small
+    ``/dev/shm``), after one warning."""
+
+    MIN_PAYLOAD_BYTES = 64 * 1024
+    """Smaller payloads go as plain bytes: a reference saves nothing on them."""
+
+    def __init__(self, pool_bytes: int):
+        self.pool_bytes = pool_bytes
+        self._provider: zenoh.shm.ShmProvider | None = None
+        self._unavailable = False
+        self._lock = threading.Lock()
+
+    @classmethod
+    def of(cls, transport: TransportConfig) -> SharedMemory | None:
+        """The pool ``transport`` asks for; None when shared memory is off."""
+        return cls(transport.shared_memory_bytes) if transport.shared_memory_bytes > 0 else None
+
+    def _pool(self) -> zenoh.shm.ShmProvider | None:
+        with self._lock:
+            if self._provider is None and not self._unavailable:
+                try:
+                    self._provider = zenoh.shm.ShmProvider.default_backend(self.pool_bytes)
+                except zenoh.ZError as exc:
+                    self._unavailable = True
+                    log.warning("no Zenoh shared memory of %d bytes (%s): large messages go as copies",
+                                self.pool_bytes, exc)
+            return self._provider
+
+    def payload(self, data: bytes) -> bytes | zenoh.shm.ZShmMut:
+        """``data`` in a shared memory buffer, or ``data`` itself where the pool cannot take it."""
+        if len(data) < self.MIN_PAYLOAD_BYTES or len(data) > self.pool_bytes:
+            return data
+        pool = self._pool()
+        if pool is None:
+            return data
+        try:
+            buffer = pool.alloc(len(data), policy=zenoh.shm.GarbageCollect())
+        except zenoh.ZError:  # every buffer still held by a subscriber: this one goes as a copy
+            return data
+        buffer[0:len(data)] = data
+        return buffer
+
+    def close(self) -> None:
+        """Give the pool back (after the session that published from it has closed)."""
+        with self._lock:
+            self._provider = None
+            self._unavailable = True
+
+
 class Publisher:
     """A typed publisher: stamps the header and encodes each message."""
 
     def __init__(self, session: zenoh.Session, key: str, robot: str, scan: str, *, large: bool = False,
-                 control: bool = False):
+                 control: bool = False, shared_memory: SharedMemory | None = None):
         """``control`` (reliable, BLOCK, express, INTERACTIVE_HIGH) wins over ``large`` (BLOCK,
-        DATA_LOW); neither: DROP at the default priority."""
+        DATA_LOW); neither: DROP at the default priority. ``shared_memory``: the pool a large
+        message is published from."""
         self.key = key
         self._robot, self._scan = robot, scan
+        self._shared_memory = shared_memory if large else None
         self._seq = 0
         self._lock = threading.Lock()
         if control:
@@ -205,7 +270,8 @@ class Publisher:
         with self._lock:
             seq = self._seq
             self._seq += 1
-        self._publisher.put(encode(msg.stamped(self._robot, self._scan, seq)))
+        payload = encode(msg.stamped(self._robot, self._scan, seq))
+        self._publisher.put(payload if self._shared_memory is None else self._shared_memory.payload(payload))
         self.published += 1
         return seq
 
@@ -216,14 +282,18 @@ class Publisher:
 class Bus:
     """A service's view of the network: one session, its robot and scan identity, its inbox."""
 
-    def __init__(self, session: zenoh.Session, robot: str, scan: str, inbox: Inbox | None = None):
+    def __init__(self, session: zenoh.Session, robot: str, scan: str, inbox: Inbox | None = None, *,
+                 shared_memory: SharedMemory | None = None):
+        """``shared_memory``: the pool this bus's large messages are published from (None: copies)."""
         self.session = session
         self.robot, self.scan = robot, scan
         self.inbox = inbox or Inbox()
+        self.shared_memory = shared_memory
         self._entities: list[Any] = []
 
     def publisher(self, key: str, *, large: bool = False, control: bool = False) -> Publisher:
-        publisher = Publisher(self.session, key, self.robot, self.scan, large=large, control=control)
+        publisher = Publisher(self.session, key, self.robot, self.scan, large=large, control=control,
+                              shared_memory=self.shared_memory)
         self._entities.append(publisher)
         return publisher
 
@@ -284,6 +354,8 @@ class Bus:
                 pass
         self._entities.clear()
         self.session.close()
+        if self.shared_memory is not None:
+            self.shared_memory.close()
 
 
 def budget_attachment(budget_s: float) -> bytes:

@@ -408,3 +408,22 @@ def test_key_order_does_not_matter(sample):
     raw = _raw(sample.stamped("r", "s", 1))
     reordered = dict(reversed(list(raw.items())))
     assert_same(decode(msgpack.packb(reordered, use_bin_type=True)), sample)
+
+
+def test_a_frames_arrays_view_the_payload_and_a_bin_is_bounded_by_it():
+    """Decoding copies no array (a frame's are megabytes): each is a read-only view of the payload.
+    A bin whose length runs past the payload's end is refused by name, not read."""
+    frame = m.RGBDFrame(width=6, height=4, color=np.full((4, 6, 3), 7, np.uint8),
+                        depth=np.arange(24, dtype=np.uint16).reshape(4, 6))
+    payload = encode(frame)
+    decoded = decode(payload, m.RGBDFrame)
+    whole = np.frombuffer(payload, np.uint8)
+    assert np.shares_memory(decoded.depth, whole) and np.shares_memory(decoded.color, whole)
+    np.testing.assert_array_equal(decoded.depth, frame.depth)
+    assert not decoded.depth.flags.writeable
+    depth_bytes = frame.depth.tobytes()
+    at = payload.index(depth_bytes) - 1  # the bin 8's length byte just before the data
+    assert payload[at] == len(depth_bytes) and payload[at - 1] == 0xC4
+    lying = payload[:at] + bytes([255]) + payload[at + 1:]
+    with pytest.raises(MessageError, match=r"depth.data.*(payload ends early|needs 48 bytes)"):
+        decode(lying, m.RGBDFrame)

@@ -15,7 +15,16 @@ from common import keys
 from common.codec import decode
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import NavGoal, RGBDFrame, RobotPose
-from common.transport import Bus, Inbox, Publisher, alive_now, open_session, wait_alive, zenoh_config
+from common.transport import (
+    Bus,
+    Inbox,
+    Publisher,
+    SharedMemory,
+    alive_now,
+    open_session,
+    wait_alive,
+    zenoh_config,
+)
 
 
 def test_zenoh_config_defaults_are_loopback_without_multicast():
@@ -189,3 +198,51 @@ def test_control_topics_go_reliably_ahead_of_frames(session_factory):
         assert echo.status._publisher.priority == zenoh.Priority.INTERACTIVE_HIGH
     finally:
         echo.close()
+
+
+def _frames_heard(router, receiver: zenoh.Session, shared_memory_bytes: int, count: int = 3) -> list[tuple[bool, int]]:
+    """(arrived as shared memory, its depth value) per frame a child process published."""
+    heard: list[tuple[bool, int]] = []
+    receiver.declare_subscriber(keys.topic("r1", keys.RGBD), lambda sample: heard.append(
+        (sample.payload.as_shm() is not None, int(decode(sample.payload.to_bytes(), RGBDFrame).depth[5, 7]))))
+    child = mp.get_context("spawn").Process(target=stack_services.publish_frames_from_shared_memory,
+                                            args=(router.endpoint, count, shared_memory_bytes))
+    child.start()
+    child.join(30)
+    assert child.exitcode == 0
+    return heard
+
+
+def test_frames_cross_the_router_as_shared_memory_between_local_processes(router, session_factory):
+    """A frame published from the pool reaches another process through the router as a reference
+    to the publisher's shared memory, not as a copy, and decodes whole."""
+    assert _frames_heard(router, session_factory(), 32 << 20) == [(True, 0), (True, 1), (True, 2)]
+
+
+def test_with_shared_memory_off_frames_arrive_as_copies(router):
+    receiver = open_session(TransportConfig(connect=[router.endpoint], shared_memory_bytes=0))
+    try:
+        assert _frames_heard(router, receiver, 0) == [(False, 0), (False, 1), (False, 2)]
+    finally:
+        receiver.close()
+    assert json.loads(zenoh_config(TransportConfig(shared_memory_bytes=0)).get_json(
+        "transport/shared_memory/enabled")) is False
+    with pytest.raises(ValueError, match="shared_memory_bytes"):
+        zenoh_config(TransportConfig(shared_memory_bytes=-1))
+
+
+def test_a_payload_the_pool_cannot_take_goes_as_plain_bytes(caplog):
+    frame = bytes(3 << 20)
+    small_pool = SharedMemory(1 << 20)
+    assert small_pool.payload(frame) is frame  # larger than the pool
+    pool = SharedMemory(8 << 20)
+    held = [pool.payload(frame), pool.payload(frame)]  # a subscriber still holds both buffers
+    assert all(isinstance(buffer, zenoh.shm.ZShmMut) for buffer in held)
+    assert bytes(held[0]) == frame
+    assert pool.payload(frame) is frame  # the pool is full: a copy instead of waiting
+    assert pool.payload(b"goal") == b"goal"  # small payloads never use the pool
+    impossible = SharedMemory(1 << 45)  # e.g. a container's 64 MiB /dev/shm
+    assert impossible.payload(frame) is frame and impossible.payload(frame) is frame
+    assert sum("no Zenoh shared memory" in record.message for record in caplog.records) == 1
+    for buffer in (small_pool, pool, impossible):
+        buffer.close()

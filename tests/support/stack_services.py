@@ -11,7 +11,7 @@ from common.config import TransportConfig
 from common.messages import NavGoal, NavStatus, RGBDFrame, RobotPose
 from common.rpc_messages import Probe, ProbeReply
 from common.runtime import Service, ServiceFatal
-from common.transport import Publisher, open_session
+from common.transport import Publisher, SharedMemory, open_session
 
 
 class PoolWorker(Service):
@@ -47,6 +47,22 @@ def publish_goals(endpoint: str, count: int) -> None:
                          depth=np.arange(480 * 640, dtype=np.uint16).reshape(480, 640)))
     time.sleep(1.0)
     session.close()
+
+
+def publish_frames_from_shared_memory(endpoint: str, count: int, shared_memory_bytes: int) -> None:
+    """Child process of the shared-memory test: ``count`` frames (frame i's depth is all i), each
+    published from a pool of ``shared_memory_bytes`` (0: shared memory off)."""
+    transport = TransportConfig(connect=[endpoint], shared_memory_bytes=shared_memory_bytes)
+    session = open_session(transport)
+    pool = SharedMemory.of(transport)
+    frames = Publisher(session, keys.topic("r1", keys.RGBD), "r1", "s1", large=True, shared_memory=pool)
+    time.sleep(1.0)  # let the subscription propagate
+    for i in range(count):
+        frames.put(RGBDFrame(color=np.zeros((480, 640, 3), np.uint8), depth=np.full((480, 640), i, np.uint16)))
+    time.sleep(1.0)
+    session.close()
+    if pool is not None:
+        pool.close()
 
 
 class Latest(Service):

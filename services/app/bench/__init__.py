@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 BENCHES: dict[str, str] = {
     "transport": "services.app.bench.transport",
+    "soak": "services.app.bench.soak",
     "sim": "services.app.bench.sim",
     "planner": "services.app.bench.planner",
     "perception": "services.app.bench.perception",

@@ -3,18 +3,25 @@
 Setting (issue 2): an embedded router in this process; a publisher process and a subscriber
 process exchanging 640x480 RGB-D frames (colour, depth, instance mask) — latency is measured
 from the header stamp, taken just before encoding, to the end of decoding in the subscriber —
-first paced at 30 Hz, then unpaced (flood). RPC figures use probe workers started by the
-launcher with OMP_NUM_THREADS=1: round-trip time of an empty probe, and the throughput of two
-workers over one on a fixed single-threaded CPU task of >= 50 ms per request.
+paced at 30 Hz from shared memory (``frame_*``, the services' default), then as copies with
+shared memory off (``frame_copied_*``), then unpaced (flood), then two robots' streams at 30 Hz
+at once through the one router (``two_robots_*``). RPC figures use probe workers started by the
+launcher with OMP_NUM_THREADS=1: round-trip time of an empty probe, the throughput of two workers
+over one on a fixed single-threaded CPU task of >= 50 ms per request, and of two robots' callers
+sharing the two workers.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
+import psutil
 
 from common import keys
 from common.codec import decode, encode
@@ -23,11 +30,10 @@ from common.messages import InstanceLabel, RGBDFrame
 from common.rpc import WorkerPool
 from common.rpc_messages import Probe, ProbeReply
 from common.runtime import Service, probe_work
-from common.transport import Bus, Publisher, open_session
+from common.transport import Publisher, SharedMemory, open_session
 from services.app.launcher import EmbeddedRouter, ServiceSpec, Stack
 
 ROBOT, SCAN = "bench", "bench"
-TOPIC = keys.topic(ROBOT, keys.RGBD)
 
 
 class ProbeWorker(Service):
@@ -47,27 +53,65 @@ def _frame(rng: np.random.Generator) -> RGBDFrame:
         labels=[InstanceLabel(label=i, category="chair", score=0.9) for i in range(1, 12)])
 
 
-def _subscriber(endpoint: str, expected: int, results: mp.Queue, ready: mp.Event) -> None:
-    bus = Bus(open_session(TransportConfig(connect=[endpoint])), ROBOT, SCAN)
-    bus.subscribe(TOPIC, "frames", capacity=8)
+@dataclass
+class Stream:
+    """What one subscriber saw of one publisher's frames."""
+
+    latencies_ms: np.ndarray
+    """Stamp (just before encoding) to decoded, per frame received."""
+    sent: int
+    received: int
+    span_s: float
+    """First to last frame received."""
+    shared: int
+    """Frames that arrived as Zenoh shared memory references."""
+    rss_growth_mb: float
+    """The subscriber's resident memory after the stream less after its first frames."""
+
+    @property
+    def lost(self) -> int:
+        return self.sent - self.received
+
+    @property
+    def fps(self) -> float:
+        return (self.received - 1) / self.span_s if self.span_s > 0 else 0.0
+
+
+def _subscriber(endpoint: str, robot: str, expected: int, shared_memory_bytes: int, results: mp.Queue,
+                ready: mp.Event) -> None:
+    session = open_session(TransportConfig(connect=[endpoint], shared_memory_bytes=shared_memory_bytes))
+    inbox: queue.Queue[tuple[bool, bytes]] = queue.Queue(maxsize=8)  # a service's pump and inbox, in short
+    subscriber = session.declare_subscriber(
+        keys.topic(robot, keys.RGBD), lambda s: inbox.put((s.payload.as_shm() is not None, s.payload.to_bytes())))
     ready.set()
-    latencies, first, last = [], None, None
+    latencies, first, last, shared, seqs, rss_start = [], None, None, 0, set(), 0
+    process = psutil.Process()
     while len(latencies) < expected:
-        delivery = bus.inbox.get(timeout=20.0)
-        if delivery is None:
+        try:
+            was_shared, payload = inbox.get(timeout=20.0)
+        except queue.Empty:
             break
-        frame = decode(delivery.payload, RGBDFrame)
+        shared += was_shared
+        frame = decode(payload, RGBDFrame)
         now = time.time()
         first = first or now
         last = now
         latencies.append((now - frame.header.stamp) * 1e3)
-    results.put((latencies, (last or 0) - (first or 0)))
-    bus.close()
+        seqs.add(frame.header.seq)
+        if len(latencies) == min(30, expected):
+            rss_start = process.memory_info().rss
+    rss_growth = (process.memory_info().rss - rss_start) / 2**20 if rss_start else 0.0
+    results.put((robot, latencies, len(seqs), (last or 0) - (first or 0), shared, rss_growth))
+    subscriber.undeclare()
+    session.close()
 
 
-def _publisher(endpoint: str, count: int, rate_hz: float, ready: mp.Event) -> None:
-    session = open_session(TransportConfig(connect=[endpoint]))
-    publisher = Publisher(session, TOPIC, ROBOT, SCAN, large=True)
+def _publisher(endpoint: str, robot: str, count: int, rate_hz: float, shared_memory: bool, ready: mp.Event) -> None:
+    transport = TransportConfig(connect=[endpoint], shared_memory_bytes=TransportConfig.shared_memory_bytes
+                                if shared_memory else 0)
+    session = open_session(transport)
+    pool = SharedMemory.of(transport) if shared_memory else None
+    publisher = Publisher(session, keys.topic(robot, keys.RGBD), robot, SCAN, large=True, shared_memory=pool)
     ready.wait(20)
     time.sleep(0.5)  # let the subscription reach the router
     frame = _frame(np.random.default_rng(0))
@@ -78,19 +122,31 @@ def _publisher(endpoint: str, count: int, rate_hz: float, ready: mp.Event) -> No
         publisher.put(frame)
     time.sleep(0.5)
     session.close()
+    if pool is not None:
+        pool.close()
 
 
-def _stream(endpoint: str, count: int, rate_hz: float) -> tuple[np.ndarray, float]:
+def streams(endpoint: str, count: int, rate_hz: float, *, shared_memory: bool = True,
+            robots: Sequence[str] = ("bench",)) -> dict[str, Stream]:
+    """Each robot's frames, ``count`` at ``rate_hz`` (0: as fast as they go), from a publisher
+    process to a subscriber process through the router at ``endpoint``, all robots at once."""
     context = mp.get_context("spawn")
-    results, ready = context.Queue(), context.Event()
-    receiver = context.Process(target=_subscriber, args=(endpoint, count, results, ready))
-    sender = context.Process(target=_publisher, args=(endpoint, count, rate_hz, ready))
-    receiver.start()
-    sender.start()
-    latencies, span_s = results.get(timeout=120)
-    sender.join(30)
-    receiver.join(30)
-    return np.array(latencies), span_s
+    results = context.Queue()
+    readies = [context.Event() for _ in robots]  # held here until the children have them
+    processes = []
+    for robot, ready in zip(robots, readies, strict=True):
+        receiving = TransportConfig.shared_memory_bytes if shared_memory else 0
+        processes += [context.Process(target=_subscriber, args=(endpoint, robot, count, receiving, results, ready)),
+                      context.Process(target=_publisher, args=(endpoint, robot, count, rate_hz, shared_memory, ready))]
+    for process in processes:
+        process.start()
+    seen = {}
+    for _ in robots:
+        robot, latencies, received, span_s, shared, rss_growth = results.get(timeout=120 + 2 * count / max(rate_hz, 30))
+        seen[robot] = Stream(np.array(latencies), count, received, span_s, shared, rss_growth)
+    for process in processes:
+        process.join(30)
+    return seen
 
 
 def _calibrated_iterations(target_ms: float) -> int:
@@ -108,19 +164,32 @@ def _throughput(pool: WorkerPool, requests: int, iterations: int) -> float:
     return requests / (time.perf_counter() - started)
 
 
-def _with_workers(count: int, fn: Callable[[WorkerPool], float | list[float]]) -> float | list[float]:
-    """Run ``fn`` against a pool of ``count`` probe workers started by the launcher."""
+def _with_workers(count: int, fn: Callable[..., float | list[float]], robots: Sequence[str] = (ROBOT,)
+                  ) -> float | list[float]:
+    """Run ``fn`` with one pool per robot (all callers of the same ``count`` probe workers
+    started by the launcher)."""
     deployment = DeploymentConfig(robot=ROBOT, scan=SCAN)
     workers = [ServiceSpec("services.app.bench.transport:ProbeWorker", instance=f"w{i}") for i in range(count)]
     with Stack(deployment, workers, restart=False, extra_env={"OMP_NUM_THREADS": "1"}) as stack:
         session = open_session(TransportConfig(connect=[stack.router.endpoint]))
-        pool = WorkerPool(session, "bench", timeout_s=60)
+        pools = [WorkerPool(session, "bench", timeout_s=60, robot=robot, scan=SCAN) for robot in robots]
         try:
-            pool.wait_for_workers(count, timeout_s=20)
-            return fn(pool)
+            for pool in pools:
+                pool.wait_for_workers(count, timeout_s=20)
+            return fn(*pools)
         finally:
-            pool.close()
+            for pool in pools:
+                pool.close()
             session.close()
+
+
+def _two_robots_throughput(a: WorkerPool, b: WorkerPool, requests: int, iterations: int) -> float:
+    """Requests per second of two robots' callers at once, each keeping every worker busy."""
+    started = time.perf_counter()
+    with ThreadPoolExecutor(2) as callers:
+        for done in [callers.submit(_throughput, pool, requests, iterations) for pool in (a, b)]:
+            done.result()
+    return 2 * requests / (time.perf_counter() - started)
 
 
 def _round_trips(pool: WorkerPool, count: int) -> list[float]:
@@ -137,33 +206,44 @@ def _rpc_figures(quick: bool) -> dict[str, float]:
     iterations = _calibrated_iterations(task_ms)
     requests, repeats = (8, 1) if quick else (24, 3)
     round_trips = _with_workers(1, lambda pool: _round_trips(pool, 50 if quick else 300))
-    singles, doubles = [], []
-    for _ in range(repeats):  # interleaved, so drifting machine load affects both alike
+    singles, doubles, two_robots = [], [], []
+    for _ in range(repeats):  # interleaved, so drifting machine load affects all alike
         singles.append(_with_workers(1, lambda pool: _throughput(pool, requests, iterations)))
         doubles.append(_with_workers(2, lambda pool: _throughput(pool, requests, iterations)))
+        two_robots.append(_with_workers(2, lambda a, b: _two_robots_throughput(a, b, requests, iterations),
+                                        robots=("bench-a", "bench-b")))
     single, double = float(np.median(singles)), float(np.median(doubles))
     return {"rpc_roundtrip_ms_p50": float(np.percentile(round_trips, 50)),
             "rpc_roundtrip_ms_p99": float(np.percentile(round_trips, 99)),
             "rpc_task_ms": task_ms, "rpc_throughput_1_worker_per_s": single,
-            "rpc_throughput_2_workers_per_s": double, "rpc_speedup_2_workers": double / single}
+            "rpc_throughput_2_workers_per_s": double, "rpc_speedup_2_workers": double / single,
+            "rpc_throughput_2_robots_2_workers_per_s": float(np.median(two_robots))}
+
+
+def _stream_figures(prefix: str, stream: Stream) -> dict[str, float | int]:
+    return {f"{prefix}latency_ms_p50": float(np.percentile(stream.latencies_ms, 50)),
+            f"{prefix}latency_ms_p99": float(np.percentile(stream.latencies_ms, 99)),
+            f"{prefix}fps": stream.fps, f"{prefix}lost": stream.lost}
 
 
 def run(quick: bool = False) -> dict[str, float]:
     """Measure and return the transport figures."""
+    count = 60 if quick else 300
     router = EmbeddedRouter()
     try:
-        paced, span_s = _stream(router.endpoint, 60 if quick else 300, 30.0)
-        flood, flood_span_s = _stream(router.endpoint, 60 if quick else 300, 0.0)
+        shared = streams(router.endpoint, count, 30.0)["bench"]
+        copied = streams(router.endpoint, count, 30.0, shared_memory=False)["bench"]
+        flood = streams(router.endpoint, count, 0.0)["bench"]
+        two = streams(router.endpoint, count, 30.0, robots=("bench-a", "bench-b"))
     finally:
         router.close()
-    figures = {
+    figures: dict[str, float] = {
         "frame_bytes": len(encode(_frame(np.random.default_rng(0)))),
-        "frame_latency_ms_p50": float(np.percentile(paced, 50)),
-        "frame_latency_ms_p99": float(np.percentile(paced, 99)),
-        "frames_per_s": (len(paced) - 1) / span_s if span_s > 0 else 0.0,
-        "frames_received": len(paced),
-        "frame_flood_fps": (len(flood) - 1) / flood_span_s if flood_span_s > 0 else 0.0,
-        "frame_flood_latency_ms_p50": float(np.percentile(flood, 50)),
+        **_stream_figures("frame_", shared), "frames_shared_memory": shared.shared,
+        **_stream_figures("frame_copied_", copied),
+        "frame_flood_fps": flood.fps, "frame_flood_latency_ms_p50": float(np.percentile(flood.latencies_ms, 50)),
     }
+    for robot, stream in two.items():
+        figures.update(_stream_figures(f"two_robots_{robot.removeprefix('bench-')}_frame_", stream))
     figures.update(_rpc_figures(quick))
     return figures

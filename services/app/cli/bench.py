@@ -10,7 +10,7 @@ import typer
 
 
 def bench(name: Annotated[str, typer.Argument(
-              help="transport, sim, fusion, perception, retrieval, planner, segmentation, robot, localisation")],
+              help="transport, soak, sim, fusion, perception, retrieval, planner, segmentation, robot, localisation")],
           as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object only.")] = False,
           quick: Annotated[bool, typer.Option(help="A shorter run (fewer samples).")] = False,
           held_out: Annotated[Path | None, typer.Option(
