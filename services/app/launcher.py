@@ -79,12 +79,17 @@ class ServiceSpec:
     """Instance / worker id (experts default to ``w<index>``)."""
     env: dict[str, str] = field(default_factory=dict)
     """Extra environment variables for this process."""
+    deployment: DeploymentConfig | None = None
+    """The deployment this process reads, when it is not the stack's: a per-robot service of
+    another robot, sharing the stack's router and expert workers (its transport is the stack's)."""
 
     @property
     def label(self) -> str:
-        """How the stack names this process: the service name, plus the instance if any."""
+        """How the stack names this process: the service name, plus the instance if any, plus the
+        robot of a per-robot service of another deployment (``capture@robot1``)."""
         name = service_class(self.name).name
-        return f"{name}-{self.instance}" if self.instance else name
+        label = f"{name}-{self.instance}" if self.instance else name
+        return f"{label}@{self.deployment.robot}" if self.deployment is not None else label
 
 
 def free_port() -> int:
@@ -214,6 +219,8 @@ class Stack:
                             listen=[])
         self.deployment = replace(self.deployment, transport=transport)
         self._config_path.write_text(json.dumps(to_dict(self.deployment)))
+        for deployment in {spec.deployment.robot: spec.deployment for spec in self.specs if spec.deployment}.values():
+            self._config_path_of(deployment.robot).write_text(json.dumps(to_dict(replace(deployment, transport=transport))))
         try:
             for index, spec in enumerate(self.specs):
                 if spec.instance is None and not service_class(spec.name).per_robot:
@@ -231,9 +238,16 @@ class Stack:
         self._monitor.start()
         return self
 
+    def _config_path_of(self, robot: str) -> Path:
+        return self._config_path.with_name(f"deployment-{robot}.json")
+
     def _command(self, spec: ServiceSpec) -> list[str]:
-        command = [sys.executable, "-m", "services.app.cli", "run", spec.name, "--config", str(self._config_path)]
+        config = self._config_path_of(spec.deployment.robot) if spec.deployment else self._config_path
+        command = [sys.executable, "-m", "services.app.cli", "run", spec.name, "--config", str(config)]
         return command + (["--instance", spec.instance] if spec.instance else [])
+
+    def _robot_of(self, spec: ServiceSpec) -> str:
+        return (spec.deployment or self.deployment).robot
 
     def _spawn(self, spec: ServiceSpec) -> None:
         env = {**os.environ, **self.extra_env, **spec.env}
@@ -248,7 +262,7 @@ class Stack:
     def health_key(self, spec: ServiceSpec) -> str:
         """The key ``spec``'s Health messages come on (see Service._health_instance)."""
         cls = service_class(spec.name)
-        instance = f"{self.deployment.robot}-{spec.instance or '0'}" if cls.per_robot else spec.instance
+        instance = f"{self._robot_of(spec)}-{spec.instance or '0'}" if cls.per_robot else spec.instance
         return keys.health(cls.name, instance)
 
     def _listen_for_health(self, session: zenoh.Session) -> None:
@@ -263,7 +277,7 @@ class Stack:
     def alive_key(self, spec: ServiceSpec) -> str:
         """The liveliness token that says ``spec`` is up."""
         if service_class(spec.name).per_robot:
-            return keys.robot_alive(self.deployment.robot, service_class(spec.name).name)
+            return keys.robot_alive(self._robot_of(spec), service_class(spec.name).name)
         return keys.worker_alive(service_class(spec.name).name, spec.instance)
 
     def _wait_until_alive(self) -> None:

@@ -21,6 +21,7 @@ from common.config import DeploymentConfig, TransportConfig
 from common.scene_spec import SceneSpec
 from services.app.launcher import EmbeddedRouter, RestartPolicy, ServiceSpec, Stack, StackError
 from services.app.monitor import ScanMonitor, ScanProgress
+from services.app.registry import service_class
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +47,8 @@ class DemoConfig:
 
     out: Path = Path("out/demo")
     """Output directory."""
+    robot: str = "robot0"
+    """Robot id (the namespace of its topics; robots scanning at once need their own)."""
     seed: int = 0
     """Room seed (and sensor-noise seed)."""
     scene: Path | None = None
@@ -137,7 +140,7 @@ def deployment_for(config: DemoConfig, catalog_root: Path, spec_path: Path, out:
         "planner": planner,
         "recorder": {"out_dir": str(out), "catalog": str(catalog_root)},
     }
-    return DeploymentConfig(robot="robot0", scan=scan, services=merged(services, config.services),
+    return DeploymentConfig(robot=config.robot, scan=scan, services=merged(services, config.services),
                             transport=TransportConfig())
 
 
@@ -154,7 +157,8 @@ def service_specs(segmentation: str, workers: dict[str, int]) -> list[ServiceSpe
     return specs
 
 
-def _wait_for_outputs(out: Path, since: float, stack: Stack, timeout_s: float = 120.0) -> None:
+def _wait_for_outputs(out: Path, since: float, stack: Stack, recorder: str = "recorder",
+                      timeout_s: float = 120.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         ready = [(out / name).exists() and (out / name).stat().st_mtime >= since for name in OUTPUTS[:3]]
@@ -162,7 +166,7 @@ def _wait_for_outputs(out: Path, since: float, stack: Stack, timeout_s: float = 
             return
         time.sleep(0.2)
     raise StackError(f"the recorder did not write {', '.join(OUTPUTS[:3])} into {out}\n"
-                     + stack.log_tail("recorder"))
+                     + stack.log_tail(recorder))
 
 
 def iteration_progress(scorer, history: Path, progress: ScanProgress) -> list[dict[str, Any]]:
@@ -221,42 +225,55 @@ def run_stack(deployment: DeploymentConfig, specs: list[ServiceSpec], out: Path,
     with a StackError when one dies for good, the scan outlives ``timeout_s``, or the recorder
     writes nothing. Everything is stopped on the way out, whatever happened.
     """
+    return run_scans([(deployment, out)], specs, listen=listen, timeout_s=timeout_s, on_progress=on_progress,
+                     on_router=on_router)[0]
+
+
+def run_scans(scans: list[tuple[DeploymentConfig, Path]], specs: list[ServiceSpec], *, listen: str | None,
+              timeout_s: float, on_progress: Callable[[ScanProgress], None] | None = None,
+              on_router: Callable[[EmbeddedRouter], None] | None = None) -> list[ScanProgress]:
+    """:func:`run_stack` for scans of several robots at once on one stack: the first scan's
+    deployment is the stack's, the others' per-robot services carry their own (``specs``), and
+    every expert worker serves all. Each scan's progress, in order; ``on_progress`` sees the
+    first's. A restart is counted in every scan's progress."""
     since = time.time()
     started = time.monotonic()
     monitors: list[ScanMonitor] = []
 
     def router_up(router: EmbeddedRouter) -> None:
-        monitors.append(ScanMonitor(router.endpoint, deployment.robot, deployment.scan))
+        monitors.extend(ScanMonitor(router.endpoint, deployment.robot, deployment.scan) for deployment, _ in scans)
         if on_router is not None:
             on_router(router)
 
-    stack = Stack(deployment, specs, listen=[listen] if listen else None, restart=True, policy=SUPERVISION,
-                  log_dir=out / "logs",
-                  on_router=router_up)
+    stack = Stack(scans[0][0], specs, listen=[listen] if listen else None, restart=True, policy=SUPERVISION,
+                  log_dir=scans[0][1] / "logs", on_router=router_up)
     try:
         stack.start()
-        monitor = monitors[0]
-        monitor.set_pids(stack.pids())
         deadline = started + timeout_s
-        while not monitor.poll(0.2):
-            monitor.set_pids(stack.pids())
+        done = [False] * len(monitors)
+        while not all(done):
+            for index, monitor in enumerate(monitors):  # a finished scan's monitor keeps draining its inbox
+                monitor.set_pids(stack.pids())
+                done[index] = monitor.poll(0.2 / len(monitors))
             if on_progress:
-                on_progress(monitor.progress)
+                on_progress(monitors[0].progress)
             if stack.failures:
                 raise StackError("; ".join(f"{label} {why}" for label, why in stack.failures.items())
                                  + " (during the scan)\n" + "\n".join(stack.log_tail(f) for f in stack.failures))
             if time.monotonic() > deadline:
                 raise StackError(f"the scan did not finish within {timeout_s:.0f} s")
-        monitor.drain()
+        for monitor in monitors:
+            monitor.drain()
         if on_progress:
-            on_progress(monitor.progress)
-        _wait_for_outputs(out, since, stack)
-        monitor.progress.restarts = dict(stack.restarts)
+            on_progress(monitors[0].progress)
+        for index, ((deployment, out), monitor) in enumerate(zip(scans, monitors, strict=True)):
+            _wait_for_outputs(out, since, stack, "recorder" if index == 0 else f"recorder@{deployment.robot}")
+            monitor.progress.restarts = dict(stack.restarts)
     finally:
         for monitor in monitors:
             monitor.close()
         stack.close()
-    return monitor.progress
+    return [monitor.progress for monitor in monitors]
 
 
 def ros2_robot(config: DemoConfig, catalog_root: Path, spec_path: Path, out: Path):
@@ -279,16 +296,32 @@ def _both(first: Callable[[EmbeddedRouter], None] | None,
     return lambda router: [callback(router) for callback in callbacks] and None
 
 
+def _prepared(config: DemoConfig):
+    """The output directory, catalog, room, its saved SceneSpec and the deployment of one scan."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / TRUTH_LOG).unlink(missing_ok=True)  # a rerun into the same directory starts a new trajectory
+    catalog, spec, spec_path = prepare_room(config, out)
+    return out, catalog, spec, spec_path, deployment_for(config, catalog.root, spec_path, out)
+
+
+def _report(config: DemoConfig, deployment: DeploymentConfig, spec: SceneSpec, catalog, out: Path,
+            progress: ScanProgress, wall_s: float) -> dict[str, Any]:
+    """The scan's report, written to ``out/report.json``."""
+    report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
+              "robot": deployment.robot, "segmentation": config.segmentation, "odometry": config.odometry_model,
+              "localisation": config.localisation, "robot_bridge": config.robot_bridge,
+              **score(spec, catalog, out, progress, wall_s)}
+    (out / "report.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
 def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | None = None,
              on_router: Callable[[EmbeddedRouter], None] | None = None) -> dict[str, Any]:
     """Run one scan end to end; returns the report (also written to ``out/report.json``).
     ``on_router`` is called with the embedded router once it is up, before any service starts (to
     watch the scan from its first message, or to restart the router mid-scan)."""
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / TRUTH_LOG).unlink(missing_ok=True)  # a rerun into the same directory starts a new trajectory
-    catalog, spec, spec_path = prepare_room(config, out)
-    deployment = deployment_for(config, catalog.root, spec_path, out)
+    out, catalog, spec, spec_path, deployment = _prepared(config)
     robot = ros2_robot(config, catalog.root, spec_path, out) if config.robot_bridge == "ros2" else None
     started = time.monotonic()
     try:
@@ -298,10 +331,31 @@ def run_demo(config: DemoConfig, on_progress: Callable[[ScanProgress], None] | N
     finally:
         if robot is not None:
             robot.close()
+    return _report(config, deployment, spec, catalog, out, progress, time.monotonic() - started)
+
+
+def run_fleet(configs: list[DemoConfig], on_progress: Callable[[ScanProgress], None] | None = None
+              ) -> list[dict[str, Any]]:
+    """Several robots scanning at once, each its own room, on one router and one pool of each
+    expert (the first scan's ``workers``): the scans run as one stack whose per-robot services
+    (capture, fusion, planner, recorder) are each robot's own. Each scan's report, in order."""
+    robots, outs = [c.robot for c in configs], [Path(c.out).resolve() for c in configs]
+    if not configs or len(set(robots)) < len(robots) or len(set(outs)) < len(outs):
+        raise ValueError(f"robots scanning at once need their own robot ids and output directories, got "
+                         f"{robots} and {[str(o) for o in outs]}")
+    for name in ("segmentation", "catalog", "renderer"):
+        if len({getattr(c, name) for c in configs}) > 1:
+            raise ValueError(f"robots scanning at once share the expert pools: give them one {name}")
+    if any(c.robot_bridge != "none" for c in configs):
+        raise ValueError("robots scanning at once run in the simulator (robot bridge none)")
+    prepared = [_prepared(config) for config in configs]
+    specs = service_specs(configs[0].segmentation, configs[0].workers)
+    specs += [ServiceSpec(name, deployment=deployment) for *_, deployment in prepared[1:]
+              for name in STACK if service_class(name).per_robot]
+    started = time.monotonic()
+    progresses = run_scans([(deployment, out) for out, *_, deployment in prepared], specs,
+                           listen=configs[0].listen, timeout_s=max(c.timeout_s for c in configs),
+                           on_progress=on_progress)
     wall_s = time.monotonic() - started
-    report = {"method": config.method, "seed": config.seed, "scene": spec.name, "scan": deployment.scan,
-              "segmentation": config.segmentation, "odometry": config.odometry_model,
-              "localisation": config.localisation, "robot_bridge": config.robot_bridge,
-              **score(spec, catalog, out, progress, wall_s)}
-    (out / "report.json").write_text(json.dumps(report, indent=1))
-    return report
+    return [_report(config, deployment, spec, catalog, out, progress, wall_s)
+            for config, (out, catalog, spec, _, deployment), progress in zip(configs, prepared, progresses, strict=True)]

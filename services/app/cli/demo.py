@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -59,6 +60,8 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
              help="none: capture runs the simulator; ros2: the simulator runs as a ROS 2 robot (recompose sim "
              "ros2) and capture talks only ROS 2 messages with it.")] = "none",
          timeout_s: Annotated[float, typer.Option(help="Give up after this many seconds.")] = 1800.0,
+         robots: Annotated[int, typer.Option(min=1, help="Robots scanning at once on one router and one pool of "
+                                                        "each expert: robot i scans room SEED+i into OUT/robot<i>.")] = 1,
          viewer: Annotated[bool, typer.Option(help="Show the scan live in rerun and write DIR/scan.rrd "
                                                    "(docs/viewer.md).")] = False,
          viewer_show: Annotated[str, typer.Option(help="With --viewer: web (serve rerun's web viewer, print its URL), "
@@ -68,9 +71,11 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
 
     from services.app.cli.live_scan import run_live
     from services.app.launcher import free_port
-    from services.app.scan import DemoConfig, run_demo
+    from services.app.scan import DemoConfig, run_demo, run_fleet
 
     console = Console(stderr=True)
+    if robots > 1 and (viewer or robot_bridge != "none"):
+        raise typer.BadParameter("--robots > 1 runs simulated robots only, without --viewer", param_hint="--robots")
     if viewer:
         listen = listen or f"tcp/127.0.0.1:{free_port()}"
         out.mkdir(parents=True, exist_ok=True)
@@ -78,18 +83,31 @@ def demo(seed: Annotated[int, typer.Option(help="Room seed (a generated test-spl
     config = DemoConfig(out=out, seed=seed, scene=scene, method=method, max_views=max_views, listen=listen,
                         renderer=renderer, catalog=catalog, timeout_s=timeout_s, segmentation=segmentation,
                         odometry_model=odometry_model, localisation=localisation, robot_bridge=robot_bridge)
+    if robots > 1:
+        fleet = [replace(config, robot=f"robot{i}", seed=seed + i, out=out / f"robot{i}") for i in range(robots)]
+        reports = run_live("demo", lambda on_progress: run_fleet(fleet, on_progress=on_progress))
+        for report, one in zip(reports, fleet, strict=True):
+            _summarise(console, report, one.out, viewer=False)
+        return
     try:
         report = run_live("demo", lambda on_progress: run_demo(config, on_progress=on_progress))
     finally:
         stats = shown.close() if shown is not None else None
     if stats is not None:
         console.print(f"viewer: {stats.line()}")
-    keys = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "n_gt", "n_pred", "wall_s")
+    _summarise(console, report, out, viewer)
+
+
+SUMMARY = ("DC", "TC", "NBV", "SC", "CA", "PA", "PE", "GE", "ATE_m", "ATE_odometry_m", "n_gt", "n_pred", "wall_s")
+"""The report's figures a demo prints."""
+
+
+def _summarise(console, report: dict, out: Path, viewer: bool) -> None:
     console.print("  ".join(f"{k} {report[k]:.3g}" if isinstance(report[k], float) else f"{k} {report[k]}"
-                            for k in keys if report.get(k) is not None))
+                            for k in SUMMARY if report.get(k) is not None))
     console.print(f"outputs in {out}/: recomposition.json scene.glb topdown.png recording.mcap report.json"
                   + (f" {SCAN_RRD}" if viewer else ""))
-    typer.echo(json.dumps({k: report[k] for k in keys if k in report}))
+    typer.echo(json.dumps({"robot": report["robot"], **{k: report[k] for k in SUMMARY if k in report}}))
 
 
 def register(app: typer.Typer) -> None:

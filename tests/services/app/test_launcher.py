@@ -220,3 +220,38 @@ def test_the_embedded_router_restarts_on_its_endpoint_and_clients_reconnect():
     finally:
         client.close()
         router.close()
+
+
+def test_a_second_robots_services_share_the_stack_under_their_own_deployment():
+    """A per-robot service given another robot's deployment runs on the stack's router as that
+    robot (its own topics, label and Health), beside the stack's own robot and one shared worker."""
+    other = DeploymentConfig(robot="r2", scan="s2", health_period_s=0.3)
+    specs = [ServiceSpec("stack_services:GoalEcho"), ServiceSpec("stack_services:GoalEcho", deployment=other),
+             ServiceSpec("stack_services:PoolWorker", instance="w0")]
+    with Stack(DeploymentConfig(robot="r1", scan="s1", health_period_s=0.3), specs, restart=False,
+               extra_env=ENV) as stack:
+        assert sorted(stack.processes) == ["goalecho", "goalecho@r2", "testpool-w0"]
+        session = open_session(TransportConfig(connect=[stack.router.endpoint]))
+        bus = Bus(session, "r2", "s2")
+        for robot in ("r1", "r2"):
+            bus.subscribe(keys.topic(robot, keys.NAV_STATUS), robot)
+        bus.subscribe(keys.health("goalecho", "r2-0"), "health")
+        time.sleep(0.5)
+        Publisher(session, keys.topic("r2", keys.NAV_GOAL), "r2", "s2").put(NavGoal(iteration=7))
+        answers, health = [], None
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (not answers or health is None or health.counters["received"] < 1):
+            delivery = bus.inbox.get(timeout=0.5)
+            if delivery is None:
+                continue
+            if delivery.route == "health":
+                health = decode(delivery.payload, Health)
+            else:
+                answers.append((delivery.route, decode(delivery.payload, NavStatus)))
+        time.sleep(0.5)
+        while (delivery := bus.inbox.get(timeout=0.1)) is not None:
+            if delivery.route != "health":
+                answers.append((delivery.route, decode(delivery.payload, NavStatus)))
+        bus.close()
+        assert [(robot, status.iteration, status.header.scan) for robot, status in answers] == [("r2", 7, "s2")]
+        assert health is not None and health.counters["received"] == 1
