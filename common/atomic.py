@@ -4,9 +4,10 @@ The payload goes to a temporary file in the target's directory, is flushed and f
 renamed over the target, and the directory is fsynced too; a reader (or a process restarted
 after a crash or a power cut) sees the old file or the new one, never part of one.
 
-A checkpoint also keeps its previous generation (:func:`write_generation`: ``<name>.prev``), so
-one whose current file is unreadable (corrupted on disk, edited, cut short by a failing disk)
-falls back to the state before (:func:`read_generations`) instead of starting empty.
+A checkpoint is also kept twice (:func:`write_mirrored`: ``<name>.mirror``, written after the file
+itself), so one whose file is unreadable (corrupted on disk, edited, cut short by a failing disk)
+is restored from its mirror copy (:func:`read_mirrored`) instead of starting empty: the same state,
+or — killed between the two writes, when the file itself is sound — the one before.
 """
 
 from __future__ import annotations
@@ -43,30 +44,25 @@ def write_atomic(path: str | os.PathLike, payload: bytes, mode: int = 0o644) -> 
         os.close(directory)
 
 
-def previous_generation(path: str | os.PathLike) -> Path:
-    """Where :func:`write_generation` keeps the generation before ``path``'s current one."""
+def mirror_path(path: str | os.PathLike) -> Path:
+    """Where :func:`write_mirrored` keeps the mirror copy of ``path``."""
     path = Path(path)
-    return path.with_name(path.name + ".prev")
+    return path.with_name(path.name + ".mirror")
 
 
-def write_generation(path: str | os.PathLike, payload: bytes, mode: int = 0o644) -> None:
-    """Replace ``path`` with ``payload`` as :func:`write_atomic` does, keeping its current content
-    as the previous generation first (a hard link renamed over ``<name>.prev``: atomic too, and no copy)."""
-    path = Path(path)
-    if path.exists():
-        link = path.with_name(f".{path.name}.prev.tmp")
-        link.unlink(missing_ok=True)
-        os.link(path, link)
-        os.replace(link, previous_generation(path))
+def write_mirrored(path: str | os.PathLike, payload: bytes, mode: int = 0o644) -> None:
+    """Write ``payload`` to ``path`` and then to its mirror copy, each as :func:`write_atomic` does:
+    at every moment one of the two holds a whole, current-or-previous state."""
     write_atomic(path, payload, mode)
+    write_atomic(mirror_path(path), payload, mode)
 
 
-def read_generations(path: str | os.PathLike, parse: Callable[[bytes], T]) -> tuple[T | None, list[str]]:
-    """``parse`` of ``path``'s current generation, or of its previous one when the current is
-    missing or ``parse`` raises ValueError/KeyError/TypeError on it; None when neither is usable.
-    Also returns why each unusable generation was passed over (for the caller's warning)."""
+def read_mirrored(path: str | os.PathLike, parse: Callable[[bytes], T]) -> tuple[T | None, list[str]]:
+    """``parse`` of ``path``, or of its mirror copy when ``path`` is missing or ``parse`` raises
+    ValueError/KeyError/TypeError/UnicodeError on it; None when neither is usable. Also returns why
+    each unusable file was passed over (for the caller's warning)."""
     problems = []
-    for candidate in (Path(path), previous_generation(path)):
+    for candidate in (Path(path), mirror_path(path)):
         try:
             payload = candidate.read_bytes()
         except FileNotFoundError:

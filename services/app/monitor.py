@@ -31,7 +31,8 @@ HEALTH = "health"
 RECOVERY_COUNTERS = ("views_retaken", "goals_resent", "states_recovered", "views_resent",
                      "views_refused_incomplete", "restored_announced", "scan_end_queried", "rejected",
                      "expired", "expert_failures", "checkpoint_fallbacks", "checkpoint_failures",
-                     "write_failures", "writes_recovered", "unsegmented_frames", "steps_held")
+                     "write_failures", "writes_recovered", "unsegmented_frames", "steps_held",
+                     "freezes_announced")
 """The Health counters that say a service retried, recovered or refused something (report.json's
 ``recovered``)."""
 
@@ -183,12 +184,15 @@ class ScanMonitor:
 
     def drain(self, quiet_s: float = 0.5) -> None:
         """Handle what is still in flight after ScanDone (the last view's correction may trail it),
-        until nothing has come for ``quiet_s``."""
-        while self._handle(quiet_s):
-            pass
+        until none of the loop's messages has come for ``quiet_s`` (Health goes on coming)."""
+        quiet_since = time.monotonic()
+        while time.monotonic() - quiet_since < quiet_s:
+            if self._handle(max(0.0, quiet_s - (time.monotonic() - quiet_since))):
+                quiet_since = time.monotonic()
 
     def _handle(self, timeout_s: float) -> bool:
-        """Take one delivery into account if one arrives within ``timeout_s``; whether one did."""
+        """Take one delivery into account if one arrives within ``timeout_s``; whether one of the
+        loop's messages did (a Health is taken in too, but is no loop message)."""
         delivery = self._bus.inbox.get(timeout=timeout_s)
         if delivery is None:
             return False
@@ -196,9 +200,9 @@ class ScanMonitor:
             try:
                 health = decode(delivery.payload, Health)
             except MessageError:
-                return True
+                return False
             self.progress.record_health(health, self._banked, self._uptimes)
-            return True
+            return False
         answer = delivery.route == SCAN_END_ANSWER
         try:
             msg = decode(delivery.payload, ScanDone if answer else ROUTES[delivery.route])

@@ -221,14 +221,19 @@ class SimBackend:
         return Move(reached=True, pose=self._odom_pose)
 
     def restore(self, pose: RobotPose, camera_pitch: float, views: int) -> None:
-        """Resume at the checkpointed odometry pose; the true pose is the truth log's last, when
-        there is one (else the odometry pose: a restart without a log forgets the drift)."""
+        """Resume where the simulated robot stopped: the truth log's last frame, when there is one —
+        its true pose and the odometry pose the base read there, which a capture killed on the way
+        to a goal has left behind the checkpointed one (a real base's odometry runs on: the robot is
+        where it stopped, not at its last view) — else the checkpointed odometry pose (a restart
+        without a log forgets the drift)."""
         true = pose
         if self.truth_log is not None and self.truth_log.exists():
             lines = self.truth_log.read_text().splitlines()
             if lines:
-                true = RobotPose(*json.loads(lines[-1])["pose"])
-                self._odom_distance_m = float(json.loads(lines[-1])["odom_distance_m"])
+                last = json.loads(lines[-1])
+                true = RobotPose(*last["pose"])
+                pose = RobotPose(*last["odom_pose"])
+                self._odom_distance_m = float(last["odom_distance_m"])
         self._odom_pose = pose
         self.simulator.set_robot_pose(true)
         self.simulator.move(np.zeros((0, 2)), None, camera_pitch)

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from common import keys
-from common.atomic import read_generations, write_generation
+from common.atomic import read_mirrored, write_mirrored
 from common.config import service_config
 from common.logs import event
 from common.map_frame import MapFrame
@@ -149,17 +149,16 @@ class CaptureService(Service):
 
     def _restore(self) -> None:
         """Resume from the checkpoint. One that cannot be read (truncated, edited, of another
-        layout) is set aside as ``capture.json.bad`` with a warning, and capture resumes from the
-        generation before it (one view back: the planner's repeated goal drives on from there), or
-        starts clean when there is none."""
-        restored, unusable = read_generations(self.checkpoint, self._parse_checkpoint)
+        layout) is set aside as ``capture.json.bad`` with a warning, and capture resumes from its
+        mirror copy, or starts clean when that is unusable too."""
+        restored, unusable = read_mirrored(self.checkpoint, self._parse_checkpoint)
         if unusable:
             self.counters["checkpoint_fallbacks"] += 1
             aside = self.checkpoint.with_name(self.checkpoint.name + ".bad")
             if self.checkpoint.exists() and unusable[0].startswith(self.checkpoint.name + ":"):
                 self.checkpoint.replace(aside)
             event(self.log, logging.WARNING, "unreadable checkpoint set aside; " + (
-                  "resuming from its previous generation" if restored else "starting clean"), path=str(aside),
+                  "resuming from its mirror copy" if restored else "starting clean"), path=str(aside),
                   errors=unusable)
         if restored is None:
             return
@@ -180,7 +179,7 @@ class CaptureService(Service):
         """Checkpoint pose, odometry and the last iteration; one that cannot be written (a full
         disk) is logged and counted, and the next view's checkpoint tries again."""
         try:
-            write_generation(self.checkpoint, json.dumps({
+            write_mirrored(self.checkpoint, json.dumps({
                 "iteration": self.last_iteration, "pose": asdict(self.backend.pose),
                 "odometry": asdict(self.odometry()), "camera_pitch": self.backend.camera_pitch,
                 "T_map_odom": self.map.T_map_odom.tolist()}).encode())

@@ -5,8 +5,8 @@ is written to ``<root>/<robot>/<scan>/fusion.ckpt``; a fusion that starts for th
 scan restores it, so one killed with SIGKILL mid-scan comes back as it was after the last view.
 Writes are atomic: the payload goes to a temporary file in the same directory, is flushed to
 disk, then renamed over the checkpoint, so a reader sees the old file or the new one, never half.
-The generation before is kept as ``fusion.ckpt.prev``: a checkpoint that cannot be read (corrupted
-on disk) is passed over for it, with the reason, so a restart loses one view instead of the scan.
+It is written twice, the second time as ``fusion.ckpt.mirror``: a checkpoint that cannot be read
+(corrupted on disk) is passed over for its mirror copy, with the reason, so a restart loses nothing.
 
 The file is msgpack: a map with ``format``, ``robot``, ``scan`` and the state tree, numpy arrays
 as ``{"__ndarray__": dtype, "shape", "data"}`` maps (little-endian, C order).
@@ -22,7 +22,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.atomic import read_generations, write_generation
+from common.atomic import read_mirrored, write_mirrored
 from common.paths import state_dir
 
 FORMAT = 1
@@ -86,14 +86,14 @@ def unpack_state(payload: bytes, robot: str, scan: str) -> dict[str, Any]:
 
 
 def save_checkpoint(path: Path, robot: str, scan: str, state: dict[str, Any]) -> int:
-    """Write the checkpoint (the one it replaces kept as the previous generation); returns its
-    size in bytes. OSError when it cannot be written (a full disk): the old generations stay."""
+    """Write the checkpoint and its mirror copy; returns its size in bytes. OSError when it cannot
+    be written (a full disk): what was there stays."""
     payload = pack_state(robot, scan, state)
-    write_generation(path, payload)
+    write_mirrored(path, payload)
     return len(payload)
 
 
 def load_checkpoint(path: Path, robot: str, scan: str) -> tuple[dict[str, Any] | None, list[str]]:
-    """The state stored at ``path`` — or, when that file is unusable, in its previous generation —
-    and why each generation passed over was unusable; None when there is no usable one."""
-    return read_generations(path, lambda payload: unpack_state(payload, robot, scan))
+    """The state stored at ``path`` — or, when that file is unusable, in its mirror copy — and why
+    each file passed over was unusable; None when there is no usable one."""
+    return read_mirrored(path, lambda payload: unpack_state(payload, robot, scan))

@@ -67,6 +67,11 @@ class FusionConfig:
     started (the planner learns that a view in progress was lost, the service), seconds."""
     checkpoint_retry_s: float = 1.0
     """A checkpoint that could not be written (a full disk) is tried again this often, seconds."""
+    frozen_after_s: float = 15.0
+    """A loop that stood still this long (the process frozen by SIGSTOP or a starved host; its
+    session's lease may have run out and what was published meanwhile is lost) announces its
+    latest state when it runs again, so the planner retakes a view it lacks at once, seconds (longer
+    than an expert call may hold the loop: segmentation.timeout_s)."""
     segmentation: FusionSegmentationConfig = field(default_factory=FusionSegmentationConfig)
     """Masks from the segmentation expert for frames that carry none (the service)."""
 

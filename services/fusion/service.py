@@ -83,14 +83,16 @@ class FusionService(Service):
         self.every(0.1, self.check_pending)
         self.every(self.config.announce_delay_s, self.announce_restored)
         self.every(self.config.checkpoint_retry_s, self.retry_checkpoint)
+        self._ticked = time.monotonic()
+        self.every(min(1.0, self.config.frozen_after_s / 4), self.check_frozen)
 
     def restore(self) -> None:
-        """Load this robot and scan's checkpoint, if there is a usable one: its current generation,
-        else (corrupted) the one before, with a warning — the view lost with it is taken again."""
+        """Load this robot and scan's checkpoint, if there is a usable one: the file, else (corrupted)
+        its mirror copy, with a warning."""
         state, unusable = load_checkpoint(self.checkpoint_file, self.robot, self.scan)
         if unusable:
             self.counters["checkpoint_fallbacks"] += 1
-            event(self.log, logging.WARNING, "checkpoint unusable: " + ("restoring its previous generation"
+            event(self.log, logging.WARNING, "checkpoint unusable: " + ("restoring its mirror copy"
                   if state is not None else "starting empty"), path=str(self.checkpoint_file), errors=unusable)
         try:
             if state is not None:
@@ -120,6 +122,18 @@ class FusionService(Service):
         if not self._told_lacking:
             self._told_lacking = True
             self.state_publisher.put(self.fusion.latest)
+
+    def check_frozen(self) -> None:
+        """After the loop stood still ``frozen_after_s`` (see FusionConfig), announce the latest
+        state: a view whose ViewDone or frames were lost meanwhile is taken again."""
+        now, last = time.monotonic(), self._ticked
+        self._ticked = now
+        if now - last < self.config.frozen_after_s or self.fusion.latest is None:
+            return
+        self.counters["freezes_announced"] += 1
+        event(self.log, logging.WARNING, "the loop stood still (frozen or starved): announcing the latest state",
+              stood_s=round(now - last, 1), latest=self.fusion.iteration)
+        self.state_publisher.put(self.fusion.latest)
 
     def on_frame(self, frame: RGBDFrame) -> None:
         """Queue a frame (sent to the expert when it has no masks) and integrate those whose turn has come."""

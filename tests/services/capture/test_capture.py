@@ -143,14 +143,14 @@ def test_an_unreadable_checkpoint_is_set_aside_and_capture_starts_clean(small_ro
     assert "unreadable checkpoint set aside; starting clean" in (tmp_path / "logs" / "capture.log").read_text()
 
 
-def test_an_unreadable_checkpoint_falls_back_to_the_generation_before(small_room, tiny_catalog, tmp_path):
+def test_an_unreadable_checkpoint_is_restored_from_its_mirror_copy(small_room, tiny_catalog, tmp_path):
     spec, path = small_room
     checkpoint = tmp_path / "r1" / "s1" / "capture.json"
     checkpoint.parent.mkdir(parents=True)
     pose = {"x": spec.robot_start.x + 0.2, "y": spec.robot_start.y, "yaw": spec.robot_start.yaw}
-    checkpoint.with_name("capture.json.prev").write_text(json.dumps({
+    checkpoint.with_name("capture.json.mirror").write_text(json.dumps({
         "iteration": 3, "pose": pose, "odometry": {"distance_m": 2.5, "motion_s": 9.0}, "camera_pitch": 0.3}))
-    checkpoint.write_text('{"iteration": 4, "pose": {"x": 1.5, "y"')  # the current generation, cut short
+    checkpoint.write_text('{"iteration": 4, "pose": {"x": 1.5, "y"')  # the file itself, cut short
     services = {"capture": {"checkpoint_dir": str(tmp_path),
                             "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast"}}}
     with Stack(DeploymentConfig(robot="r1", scan="s1", services=services), [ServiceSpec("capture")],
@@ -164,7 +164,7 @@ def test_an_unreadable_checkpoint_falls_back_to_the_generation_before(small_room
         session.close()
     assert (tmp_path / "r1" / "s1" / "capture.json.bad").read_text().startswith('{"iteration": 4')
     log = (tmp_path / "logs" / "capture.log").read_text()
-    assert "unreadable checkpoint set aside; resuming from its previous generation" in log
+    assert "unreadable checkpoint set aside; resuming from its mirror copy" in log
 
 
 def test_only_the_oracle_preset_publishes_the_simulators_masks(small_room, tiny_catalog):
@@ -177,3 +177,32 @@ def test_only_the_oracle_preset_publishes_the_simulators_masks(small_room, tiny_
         finally:
             backend.close()
         assert (frame.instance_mask is not None) == masks and (masks or not frame.labels)
+
+
+def test_a_restarted_sim_resumes_where_the_robot_stopped_not_at_its_last_view(small_room, tiny_catalog, tmp_path):
+    """Killed on the way to a goal (a frame logged there), the simulated robot is where it stopped:
+    its true and odometry poses come from the truth log, not from the last view's checkpoint."""
+    _, path = small_room
+    config = SimBackendConfig(scene=str(path), catalog=str(tiny_catalog.root), renderer="raycast",
+                              truth_log=str(tmp_path / "truth.jsonl"))
+    first = SimBackend(config)
+    try:
+        view_pose = first.pose
+        first.capture()  # the last view, checkpointed at view_pose
+        for step in ((0.3, 0.0), (-0.3, 0.0), (0.0, 0.3), (0.0, -0.3)):  # a way the room leaves open
+            first.move(np.array([[view_pose.x + step[0], view_pose.y + step[1]]]), None, None)
+            if np.hypot(first.pose.x - view_pose.x, first.pose.y - view_pose.y) > 0.1:
+                break
+        first.capture()  # a frame on the way; then the process dies
+        stopped, true_stopped = first.pose, first.simulator.robot_pose
+    finally:
+        first.close()
+    assert np.hypot(stopped.x - view_pose.x, stopped.y - view_pose.y) > 0.1
+    second = SimBackend(config)
+    try:
+        second.restore(view_pose, 0.0, views=1)
+        assert (second.pose.x, second.pose.y, second.pose.yaw) == pytest.approx((stopped.x, stopped.y, stopped.yaw))
+        true = second.simulator.robot_pose
+        assert (true.x, true.y) == pytest.approx((true_stopped.x, true_stopped.y))
+    finally:
+        second.close()

@@ -47,7 +47,7 @@ def test_checkpoint_files_are_replaced_atomically(tmp_path, monkeypatch):
     save_checkpoint(path, "robot0", "x", {"a": 1})
     write_atomic(path, pack_state("robot0", "x", {"a": 2}))
     assert load_checkpoint(path, "robot0", "x") == ({"a": 2}, [])
-    assert sorted(p.name for p in path.parent.iterdir()) == ["fusion.ckpt"]  # no temporary left
+    assert sorted(p.name for p in path.parent.iterdir()) == ["fusion.ckpt", "fusion.ckpt.mirror"]  # no temporary left
     monkeypatch.setenv("RECOMPOSE_CACHE", str(tmp_path / "cache"))
     assert checkpoint_root("") == tmp_path / "cache" / "state"
     assert checkpoint_root(str(tmp_path / "mine")) == tmp_path / "mine"
@@ -79,16 +79,16 @@ def test_restoring_a_checkpoint_gives_the_identical_state_and_continues_identica
         SceneFusion(FusionConfig(dense=not dense)).load_state(original.to_state())
 
 
-def test_a_corrupt_checkpoint_falls_back_to_the_generation_before(tmp_path):
+def test_a_corrupt_checkpoint_is_restored_from_its_mirror_copy(tmp_path):
     path = checkpoint_path(str(tmp_path), "r1", "s1")
     save_checkpoint(path, "r1", "s1", {"view": 1})
     save_checkpoint(path, "r1", "s1", {"view": 2})
     assert load_checkpoint(path, "r1", "s1") == ({"view": 2}, [])
-    assert sorted(p.name for p in path.parent.iterdir()) == ["fusion.ckpt", "fusion.ckpt.prev"]
+    assert sorted(p.name for p in path.parent.iterdir()) == ["fusion.ckpt", "fusion.ckpt.mirror"]
     path.write_bytes(path.read_bytes()[:7])  # cut short on disk
     state, unusable = load_checkpoint(path, "r1", "s1")
-    assert state == {"view": 1}
+    assert state == {"view": 2}  # nothing lost
     assert len(unusable) == 1 and unusable[0].startswith("fusion.ckpt: ValueError: checkpoint does not parse")
-    path.with_name("fusion.ckpt.prev").write_bytes(b"\xc1")
+    path.with_name("fusion.ckpt.mirror").write_bytes(b"\xc1")
     state, unusable = load_checkpoint(path, "r1", "s1")
     assert state is None and len(unusable) == 2

@@ -145,3 +145,27 @@ def test_a_view_whose_first_frames_never_came_is_refused_once_and_fused_when_sen
         fused = receive(bus, "state", SceneState, lambda s: True)
         assert fused.iteration == 1 and fused.objects
         bus.close()
+
+
+def test_a_fusion_whose_loop_stood_still_announces_its_latest_state():
+    """SIGSTOPped (or starved) past frozen_after_s, fusion may have missed a ViewDone: it publishes
+    its latest state when it runs again, and the planner retakes the view it lacks."""
+    import logging
+    import time as clock
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from services.fusion.scene import FusionConfig
+    from services.fusion.service import FusionService
+
+    published = []
+    fusion = SimpleNamespace(config=FusionConfig(frozen_after_s=0.2), fusion=SimpleNamespace(latest="state 1",
+                             iteration=1), counters=Counter(), log=logging.getLogger("test"),
+                             state_publisher=SimpleNamespace(put=published.append), _ticked=clock.monotonic())
+    FusionService.check_frozen(fusion)
+    assert published == []
+    clock.sleep(0.25)  # the loop stood still
+    FusionService.check_frozen(fusion)
+    assert published == ["state 1"] and fusion.counters["freezes_announced"] == 1
+    FusionService.check_frozen(fusion)
+    assert published == ["state 1"]
