@@ -99,6 +99,9 @@ class Scene:
     """The watch's own client session on the demo's router (for a fault that publishes)."""
     scan: str
     """The scan id the loop's messages carry."""
+    seen: Callable[[str, int, float], bool]
+    """``seen(kind, iteration, timeout_s)``: wait until the loop's ``kind`` message of ``iteration``
+    has come (see ScanWatch.TOPICS); whether it came within ``timeout_s``."""
 
 
 @dataclass
@@ -215,6 +218,8 @@ class ScanWatch:
         self._thread: threading.Thread | None = None
         self._router: EmbeddedRouter | None = None
         self.scan = ""
+        self._seen: set[tuple[str, int]] = set()
+        self._came = threading.Condition()
 
     def attach(self, router: EmbeddedRouter) -> None:
         """Open the listening session on the router, just up."""
@@ -232,6 +237,9 @@ class ScanWatch:
         except MessageError:
             return  # a case's own bad payloads
         self.scan = msg.header.scan
+        with self._came:
+            self._seen.add((kind, msg.iteration))
+            self._came.notify_all()
         self._event(kind, msg.iteration)
 
     def _event(self, kind: str, value: int) -> None:  # on Zenoh's thread: no Zenoh call, no wait
@@ -245,9 +253,14 @@ class ScanWatch:
                 self.fault.error = exc
                 self.fault.finished.set()
                 return
-        scene = Scene(self._router, self.out, self.endpoint, self._session, self.scan)
+        scene = Scene(self._router, self.out, self.endpoint, self._session, self.scan, self.seen)
         self._thread = threading.Thread(target=self._act, args=(scene, immediate), daemon=True, name="chaos-fault")
         self._thread.start()
+
+    def seen(self, kind: str, iteration: int, timeout_s: float) -> bool:
+        """Wait until the ``kind`` message of ``iteration`` has come; whether it did in time."""
+        with self._came:
+            return self._came.wait_for(lambda: (kind, iteration) in self._seen, timeout=timeout_s)
 
     def _act(self, scene: Scene, immediate: Any) -> None:
         try:

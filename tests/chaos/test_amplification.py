@@ -20,6 +20,7 @@ import msgpack
 import numpy as np
 import psutil
 import pytest
+import zenoh
 from chaos_harness import (
     FAULT_AT_VIEW,
     ROBOT,
@@ -100,8 +101,11 @@ def volley(figures: dict) -> Fault:
         before = {name: psutil.Process(pid).memory_info().rss for name, pid in pids.items()}
         peak = dict(before)
         for name, topic, _, payload in payloads(scene.scan):
-            scene.session.put(keys.topic(ROBOT, topic), payload)
+            # BLOCK: a large payload put with DROP (the default) is lost in the sender's own queue,
+            # with what follows it; the services must see every one
+            scene.session.put(keys.topic(ROBOT, topic), payload, congestion_control=zenoh.CongestionControl.BLOCK)
             figures["sent"].append((name, topic, len(payload)))
+            time.sleep(0.2)  # one at a time: capture's goal inbox holds four
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             for name, pid in pids.items():

@@ -4,7 +4,7 @@ In the middle of view k the service is SIGKILLed and, before the launcher restar
 restores from is damaged on disk (cut in half, its tail overwritten with garbage): fusion's
 ``fusion.ckpt``, capture's ``capture.json``, the recorder's ``recompositions.jsonl``. The restarted
 service must start with a clear warning, fall back to what is still sound (the checkpoint's
-previous generation; the recording's copy of the recompositions) and the scan must still end as
+mirror copy; the recording's copy of the recompositions) and the scan must still end as
 an undisturbed one does.
 """
 
@@ -27,12 +27,12 @@ from chaos_harness import (
 )
 
 FILES = {
-    "fusion": ("fusion.ckpt", "restoring its previous generation",
-               "fusion restores the checkpoint's previous generation (one view back) with a warning; the planner "
-               "resends the goal fusion lacks, capture resends its frames"),
-    "capture": ("capture.json", "resuming from its previous generation",
-                "capture sets the checkpoint aside (.bad) and resumes from its previous generation with a warning; "
-                "the planner resends the unanswered goal"),
+    "fusion": ("fusion.ckpt", "restoring its mirror copy",
+               "fusion restores the checkpoint's mirror copy with a warning; the planner resends the goal of the "
+               "view in progress, capture resends its frames"),
+    "capture": ("capture.json", "resuming from its mirror copy",
+                "capture sets the checkpoint aside (.bad) and resumes from its mirror copy with a warning; the "
+                "planner resends the unanswered goal"),
     "recorder": ("recompositions.jsonl", "had unreadable lines: rebuilt",
                  "the recorder rebuilds recompositions.jsonl from the recording's copy with a warning"),
 }

@@ -2,7 +2,8 @@
 
 The directory the service writes to is a small tmpfs of its own (root mounts it; the case is
 skipped where mounting is not permitted). After NavGoal k the case fills it to the last byte and
-frees it ``FULL_S`` later. Surviving means: the service keeps running (no restart), says so loudly
+frees it once view k's recomposition is out (the view was fused, recorded and recomposed on a full
+disk), at least ``FULL_S`` later. Surviving means: the service keeps running (no restart), says so loudly
 (an error logged, ``write_failures`` / ``checkpoint_failures`` counted) and writes what it could
 not once space returns (``writes_recovered``), so no data is lost — every recomposition is in
 recompositions.jsonl and the MCAP, fusion's checkpoint holds the last view — and the scan ends as
@@ -33,8 +34,8 @@ from chaos_harness import (
 
 from services.recorder.recording import recorded_messages
 
-FULL_S = 12.0
-"""How long the disk stays full: the rest of the view and its recomposition."""
+FULL_S = 2.0
+"""The disk stays full this long at least, seconds (and until view k's recomposition is out)."""
 SIZE = "48m"
 """The tmpfs: room for a scan's outputs (~6 MB) with margin."""
 
@@ -54,8 +55,8 @@ def small_disk(path: Path):
 
 
 def fill_for(disk: Path, seconds: float) -> Fault:
-    """After goal k: fill ``disk`` to the last byte, keep it full ``seconds``, free it. Its detail:
-    the bytes written to fill it."""
+    """After goal k: fill ``disk`` to the last byte, keep it full ``seconds`` and until view k's
+    recomposition is out, then free it. Its detail: the bytes written to fill it."""
 
     def fill(scene: Scene) -> int:
         filler, written = disk / "filler.bin", 0
@@ -71,10 +72,11 @@ def fill_for(disk: Path, seconds: float) -> Fault:
                         break
                     block = block[: len(block) // 16] or b"\0"
         time.sleep(seconds)
+        scene.seen("recomposition", FAULT_AT_VIEW, 120.0)
         filler.unlink()
         return written
 
-    return Fault(f"disk full {seconds:.0f} s", on("goal", FAULT_AT_VIEW), fill)
+    return Fault("disk full", on("goal", FAULT_AT_VIEW), fill)
 
 
 def recorded_iterations(out: Path) -> tuple[list[int], list[int]]:
@@ -99,7 +101,7 @@ def test_the_disk_fills_under_the_recorder(tiny_catalog, tmp_path, baselines, fa
             (elsewhere / name).mkdir(parents=True, exist_ok=True)
             (out / name).symlink_to(elsewhere / name)
         fault = fill_for(out, FULL_S)
-        fault.name = f"disk full under the recorder {FULL_S:.0f} s"
+        fault.name = "disk full under the recorder (a view and its recomposition)"
         result = run_scan(tiny_catalog, out, fault,
                           services={"capture": {"sim": {"truth_log": str(elsewhere / "sim_truth.jsonl")}}})
         assert_scan_completed(result)
@@ -123,7 +125,7 @@ def test_the_disk_fills_under_fusion(tiny_catalog, tmp_path, baselines, fault_ta
     disk = tmp_path / "fusion-state"
     with small_disk(disk):
         fault = fill_for(disk, FULL_S)
-        fault.name = f"disk full under fusion {FULL_S:.0f} s"
+        fault.name = "disk full under fusion (a view and its recomposition)"
         result = run_scan(tiny_catalog, tmp_path / "out", fault, services={"fusion": {"checkpoint_dir": str(disk)}})
         assert_scan_completed(result)
         assert result.report["restarts"] == {}
