@@ -231,6 +231,7 @@ class Service:
         self.on_start()
         for beater in self._beaters:
             beater.start()
+        self.publish_health()  # at once: what a restarted service restored or refused is seen before its first period
         event(self.log, logging.INFO, "started", robot=self.robot, scan=self.scan, instance=self.instance)
 
     def _health_instance(self) -> str:
