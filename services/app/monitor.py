@@ -63,9 +63,10 @@ class ScanProgress:
     """Per-service peak RSS."""
     started: float = field(default_factory=time.monotonic)
 
-    def record_health(self, health: Health, banked: dict[str, dict[str, int]], uptimes: dict[str, float]) -> None:
+    def record_health(self, health: Health, banked: dict[str, dict[str, int]], uptimes: dict[str, float]) -> str:
         """Take one Health into :attr:`recovered`: a service's counters start again at a restart
-        (its uptime goes back), so what its earlier run counted is ``banked`` and added."""
+        (its uptime goes back), so what its earlier run counted is ``banked`` and added. Returns
+        the service's label (``service/instance``)."""
         label = f"{health.service}/{health.instance}"
         current = {name: int(health.counters.get(name, 0)) for name in RECOVERY_COUNTERS}
         if health.uptime_s < uptimes.get(label, 0.0):
@@ -75,6 +76,7 @@ class ScanProgress:
         earlier = banked.get(label, {})
         total = {name: current[name] + earlier.get(name, 0) for name in RECOVERY_COUNTERS}
         self.recovered[label] = {name: count for name, count in total.items() if count}
+        return label
 
     def record(self, msg: NavGoal | ViewDone | Recomposition | ScanDone | LocalisationCorrection) -> None:
         """Take one of the loop's messages into account.
@@ -182,17 +184,27 @@ class ScanMonitor:
         self._handle(timeout_s)
         return self.progress.done is not None
 
-    def drain(self, quiet_s: float = 0.5) -> None:
+    def drain(self, quiet_s: float = 0.5, health_s: float = 3.0) -> None:
         """Handle what is still in flight after ScanDone (the last view's correction may trail it),
-        until none of the loop's messages has come for ``quiet_s`` (Health goes on coming)."""
-        quiet_since = time.monotonic()
-        while time.monotonic() - quiet_since < quiet_s:
-            if self._handle(max(0.0, quiet_s - (time.monotonic() - quiet_since))):
+        until none of the loop's messages has come for ``quiet_s`` and every service seen so far has
+        sent one more Health (its counters as the scan ended: a recovery in its last seconds), or
+        ``health_s`` has passed."""
+        started = quiet_since = time.monotonic()
+        waiting = set(self._uptimes)
+        while True:
+            now = time.monotonic()
+            loop_quiet = now - quiet_since >= quiet_s
+            if loop_quiet and (not waiting or now - started >= health_s):
+                return
+            label = self._handle(0.1)
+            if label is True:
                 quiet_since = time.monotonic()
+            elif label:
+                waiting.discard(label)
 
-    def _handle(self, timeout_s: float) -> bool:
-        """Take one delivery into account if one arrives within ``timeout_s``; whether one of the
-        loop's messages did (a Health is taken in too, but is no loop message)."""
+    def _handle(self, timeout_s: float) -> bool | str:
+        """Take one delivery into account if one arrives within ``timeout_s``: True when one of the
+        loop's messages did, a Health's service label when one did, else False."""
         delivery = self._bus.inbox.get(timeout=timeout_s)
         if delivery is None:
             return False
@@ -201,8 +213,7 @@ class ScanMonitor:
                 health = decode(delivery.payload, Health)
             except MessageError:
                 return False
-            self.progress.record_health(health, self._banked, self._uptimes)
-            return False
+            return self.progress.record_health(health, self._banked, self._uptimes)
         answer = delivery.route == SCAN_END_ANSWER
         try:
             msg = decode(delivery.payload, ScanDone if answer else ROUTES[delivery.route])

@@ -112,6 +112,24 @@ def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> li
     return chunks
 
 
+def remaining_path(waypoints: np.ndarray, position: np.ndarray, tolerance_m: float = 0.25) -> np.ndarray:
+    """What is left of a path for a robot standing on it: when ``position`` (2,) lies within
+    ``tolerance_m`` of a segment between ``waypoints`` (N, 2) and past the first waypoint, the
+    path from that point on (a capture restarted on the way to a goal goes on from where it
+    stopped instead of driving back along what it already drove); else ``waypoints`` unchanged.
+    The nearest segment counts, the earliest of equals. Metres, odometry frame."""
+    if len(waypoints) < 2:
+        return waypoints
+    starts, legs = waypoints[:-1], np.diff(waypoints, axis=0)
+    along = np.clip(((position - starts) * legs).sum(axis=1) / np.maximum((legs**2).sum(axis=1), 1e-12), 0.0, 1.0)
+    nearest = starts + along[:, None] * legs
+    distance = np.linalg.norm(nearest - position, axis=1)
+    segment = int(np.argmin(distance))
+    if distance[segment] > tolerance_m or (segment == 0 and along[0] == 0.0):
+        return waypoints
+    return np.vstack([nearest[segment][None], waypoints[segment + 1:]])
+
+
 class CaptureService(Service):
     """The robot's body on the bus."""
 
@@ -246,6 +264,7 @@ class CaptureService(Service):
             self._status(goal, "moving")
             start = np.array([self.backend.pose.x, self.backend.pose.y])
             path, yaw = self.map.path_to_odom(goal.path), self.map.yaw_to_odom(goal.target.yaw)
+            path = remaining_path(path, start)
             chunks = resample_path(path, start, self.config.frames_while_moving_m)
             for index, chunk in enumerate(chunks):
                 last = index == len(chunks) - 1

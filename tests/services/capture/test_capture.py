@@ -206,3 +206,14 @@ def test_a_restarted_sim_resumes_where_the_robot_stopped_not_at_its_last_view(sm
         assert (true.x, true.y) == pytest.approx((true_stopped.x, true_stopped.y))
     finally:
         second.close()
+
+
+def test_a_robot_on_its_path_goes_on_from_where_it_stands():
+    from services.capture.service import remaining_path
+
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    np.testing.assert_allclose(remaining_path(path, np.array([0.0, 0.0])), path)  # at the start: all of it
+    np.testing.assert_allclose(remaining_path(path, np.array([1.2, 0.1])), [[1.2, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    np.testing.assert_allclose(remaining_path(path, np.array([2.1, 1.0])), [[2.0, 1.0], [2.0, 2.0]])
+    np.testing.assert_allclose(remaining_path(path, np.array([1.0, 1.0])), path)  # off the path: unchanged
+    np.testing.assert_allclose(remaining_path(path[:1], np.array([0.5, 0.0])), path[:1])
