@@ -22,12 +22,16 @@ def _support_path():
     return str(Path(__file__).resolve().parents[1] / "support")
 
 
+def _workers(count: int) -> Stack:
+    """A started stack of ``count`` probe workers, w0, w1, ..."""
+    specs = [ServiceSpec("stack_services:PoolWorker", instance=f"w{i}") for i in range(count)]
+    return Stack(DeploymentConfig(robot="r1", scan="s1"), specs, restart=False,
+                 extra_env={"PYTHONPATH": _support_path(), "OMP_NUM_THREADS": "1"}).start()
+
+
 @pytest.fixture(scope="module")
 def pool_stack():
-    specs = [ServiceSpec("stack_services:PoolWorker", instance=f"w{i}") for i in range(3)]
-    stack = Stack(DeploymentConfig(robot="r1", scan="s1"), specs, restart=False,
-                  extra_env={"PYTHONPATH": _support_path(), "OMP_NUM_THREADS": "1"})
-    stack.start()
+    stack = _workers(3)
     yield stack
     stack.stop()
 
@@ -134,9 +138,7 @@ def test_a_hung_worker_is_routed_around_within_the_deadline(pool_stack):
 def test_a_worker_stops_work_past_its_callers_deadline():
     """The budget travels with the query: a probe of 10^9 iterations (minutes of work) stops when
     its caller gives up, and the worker then serves the next request at once."""
-    stack = Stack(DeploymentConfig(robot="r1", scan="s1"), [ServiceSpec("stack_services:PoolWorker", instance="w0")],
-                  restart=False, extra_env={"PYTHONPATH": _support_path(), "OMP_NUM_THREADS": "1"})
-    stack.start()
+    stack = _workers(1)
     session, pool = _pool(stack, attempts=1)
     try:
         started = time.monotonic()
@@ -157,10 +159,7 @@ def test_a_worker_stops_work_past_its_callers_deadline():
 
 @pytest.fixture()
 def two_workers():
-    specs = [ServiceSpec("stack_services:PoolWorker", instance=f"w{i}") for i in range(2)]
-    stack = Stack(DeploymentConfig(robot="r1", scan="s1"), specs, restart=False,
-                  extra_env={"PYTHONPATH": _support_path(), "OMP_NUM_THREADS": "1"})
-    stack.start()
+    stack = _workers(2)
     yield stack
     stack.stop()
 
