@@ -128,13 +128,14 @@ def open_simulator(config: SimBackendConfig):
 
 
 def append_truth(path: Path, T_odom_cam: np.ndarray, T_true_cam: np.ndarray, true_pose: RobotPose,
-                 odom_pose: RobotPose, odom_distance_m: float) -> None:
+                 odom_pose: RobotPose, odom_distance_m: float, drift_state: dict | None = None) -> None:
     """Append one frame's truth to the truth log ``path`` (JSON lines, sim.trajectory_metrics reads
-    them): its camera pose by odometry and in truth (4, 4), the base's true and odometry poses, and
-    the odometry's path length so far (metres). Scoring only: never published."""
+    them): its camera pose by odometry and in truth (4, 4), the base's true and odometry poses, the
+    odometry's path length so far (metres) and, from the simulated base, its drift model's random
+    state (a restarted capture's drift goes on from it). Scoring and resuming only: never published."""
     line = {"T_odom_cam": np.asarray(T_odom_cam).ravel().tolist(), "T_true_cam": np.asarray(T_true_cam).ravel().tolist(),
             "pose": [true_pose.x, true_pose.y, true_pose.yaw], "odom_pose": [odom_pose.x, odom_pose.y, odom_pose.yaw],
-            "odom_distance_m": odom_distance_m}
+            "odom_distance_m": odom_distance_m, **({"drift_state": drift_state} if drift_state is not None else {})}
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as stream:
         stream.write(json.dumps(line) + "\n")
@@ -193,7 +194,7 @@ class SimBackend:
 
     def _log_truth(self, T_odom_cam: np.ndarray, T_true_cam: np.ndarray) -> None:
         append_truth(self.truth_log, T_odom_cam, T_true_cam, self.simulator.robot_pose, self._odom_pose,
-                     self._odom_distance_m)
+                     self._odom_distance_m, self.drift.rng.bit_generator.state)
 
     def move(self, waypoints: np.ndarray, final_yaw: float | None, camera_pitch: float | None) -> Move:
         from sim.odometry import advance, commanded_legs
@@ -234,6 +235,8 @@ class SimBackend:
                 true = RobotPose(*last["pose"])
                 pose = RobotPose(*last["odom_pose"])
                 self._odom_distance_m = float(last["odom_distance_m"])
+                if "drift_state" in last:  # the drift goes on as it would have, not from its first leg again
+                    self.drift.rng.bit_generator.state = last["drift_state"]
         self._odom_pose = pose
         self.simulator.set_robot_pose(true)
         self.simulator.move(np.zeros((0, 2)), None, camera_pitch)

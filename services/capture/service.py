@@ -93,8 +93,10 @@ class CaptureConfig:
     heartbeat (services.capture.safety, docs/operator.md)."""
 
 
-def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> list[np.ndarray]:
-    """Split a path from ``start`` into consecutive chunks of about ``step_m`` metres each."""
+def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float, travelled_m: float = 0.0) -> list[np.ndarray]:
+    """Split a path from ``start`` into consecutive chunks of about ``step_m`` metres each; the
+    chunks end where the whole path's would when ``travelled_m`` of it lies behind ``start``
+    already (a goal resumed on the way: its frames are taken where they would have been)."""
     points = np.vstack([start[None], waypoints])
     legs = np.diff(points, axis=0)
     lengths = np.hypot(legs[:, 0], legs[:, 1])
@@ -102,7 +104,9 @@ def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> li
     if total < 1e-6 or step_m <= 0:
         return [waypoints]
     cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
-    marks = np.arange(step_m, total, step_m)
+    lead = float(lengths[0]) if travelled_m > 0 else 0.0  # resumed: from where it steps onto the path
+    marks = lead + np.arange(step_m - travelled_m % step_m, total - lead, step_m)
+    marks = marks[marks > 1e-6]
     stops = np.column_stack([np.interp(marks, cumulative, points[:, 0]), np.interp(marks, cumulative, points[:, 1])])
     chunks, previous = [], 0.0
     for mark, stop in zip([*marks, total], [*stops, points[-1]], strict=True):
@@ -112,22 +116,26 @@ def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float) -> li
     return chunks
 
 
-def remaining_path(waypoints: np.ndarray, position: np.ndarray, tolerance_m: float = 0.25) -> np.ndarray:
-    """What is left of a path for a robot standing on it: when ``position`` (2,) lies within
-    ``tolerance_m`` of a segment between ``waypoints`` (N, 2) and past the first waypoint, the
-    path from that point on (a capture restarted on the way to a goal goes on from where it
-    stopped instead of driving back along what it already drove); else ``waypoints`` unchanged.
-    The nearest segment counts, the earliest of equals. Metres, odometry frame."""
+def remaining_path(waypoints: np.ndarray, position: np.ndarray,
+                   tolerance_m: float = 0.25) -> tuple[np.ndarray, float]:
+    """What is left of a path for a robot standing on it, and how far along it the robot is: when
+    ``position`` (2,) lies within ``tolerance_m`` of a segment between ``waypoints`` (N, 2) and
+    past the first waypoint, the path from that point on (a capture restarted on the way to a goal
+    goes on from where it stopped instead of driving back along what it already drove); else
+    ``waypoints`` unchanged and 0. The nearest segment counts, the earliest of equals. Metres,
+    odometry frame."""
     if len(waypoints) < 2:
-        return waypoints
+        return waypoints, 0.0
     starts, legs = waypoints[:-1], np.diff(waypoints, axis=0)
     along = np.clip(((position - starts) * legs).sum(axis=1) / np.maximum((legs**2).sum(axis=1), 1e-12), 0.0, 1.0)
     nearest = starts + along[:, None] * legs
     distance = np.linalg.norm(nearest - position, axis=1)
     segment = int(np.argmin(distance))
     if distance[segment] > tolerance_m or (segment == 0 and along[0] == 0.0):
-        return waypoints
-    return np.vstack([nearest[segment][None], waypoints[segment + 1:]])
+        return waypoints, 0.0
+    lengths = np.hypot(legs[:, 0], legs[:, 1])
+    travelled_m = float(lengths[:segment].sum() + along[segment] * lengths[segment])
+    return np.vstack([nearest[segment][None], waypoints[segment + 1:]]), travelled_m
 
 
 class CaptureService(Service):
@@ -264,8 +272,8 @@ class CaptureService(Service):
             self._status(goal, "moving")
             start = np.array([self.backend.pose.x, self.backend.pose.y])
             path, yaw = self.map.path_to_odom(goal.path), self.map.yaw_to_odom(goal.target.yaw)
-            path = remaining_path(path, start)
-            chunks = resample_path(path, start, self.config.frames_while_moving_m)
+            path, travelled_m = remaining_path(path, start)
+            chunks = resample_path(path, start, self.config.frames_while_moving_m, travelled_m)
             for index, chunk in enumerate(chunks):
                 last = index == len(chunks) - 1
                 move = self._drive(goal, chunk, yaw if last else None)

@@ -195,6 +195,7 @@ def test_a_restarted_sim_resumes_where_the_robot_stopped_not_at_its_last_view(sm
                 break
         first.capture()  # a frame on the way; then the process dies
         stopped, true_stopped = first.pose, first.simulator.robot_pose
+        drift_state = first.drift.rng.bit_generator.state
     finally:
         first.close()
     assert np.hypot(stopped.x - view_pose.x, stopped.y - view_pose.y) > 0.1
@@ -204,6 +205,7 @@ def test_a_restarted_sim_resumes_where_the_robot_stopped_not_at_its_last_view(sm
         assert (second.pose.x, second.pose.y, second.pose.yaw) == pytest.approx((stopped.x, stopped.y, stopped.yaw))
         true = second.simulator.robot_pose
         assert (true.x, true.y) == pytest.approx((true_stopped.x, true_stopped.y))
+        assert second.drift.rng.bit_generator.state == drift_state  # the drift goes on, not from its start
     finally:
         second.close()
 
@@ -212,8 +214,20 @@ def test_a_robot_on_its_path_goes_on_from_where_it_stands():
     from services.capture.service import remaining_path
 
     path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
-    np.testing.assert_allclose(remaining_path(path, np.array([0.0, 0.0])), path)  # at the start: all of it
-    np.testing.assert_allclose(remaining_path(path, np.array([1.2, 0.1])), [[1.2, 0.0], [2.0, 0.0], [2.0, 2.0]])
-    np.testing.assert_allclose(remaining_path(path, np.array([2.1, 1.0])), [[2.0, 1.0], [2.0, 2.0]])
-    np.testing.assert_allclose(remaining_path(path, np.array([1.0, 1.0])), path)  # off the path: unchanged
-    np.testing.assert_allclose(remaining_path(path[:1], np.array([0.5, 0.0])), path[:1])
+    rest, travelled = remaining_path(path, np.array([0.0, 0.0]))  # at the start: all of it
+    np.testing.assert_allclose(rest, path)
+    assert travelled == 0.0
+    rest, travelled = remaining_path(path, np.array([1.2, 0.1]))
+    np.testing.assert_allclose(rest, [[1.2, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    assert travelled == pytest.approx(1.2)
+    resumed = resample_path(rest, np.array([1.2, 0.1]), 1.0, travelled)  # its next stop is the whole path's at 2 m
+    assert [c[-1].tolist() for c in resumed] == [[2.0, 0.0], [2.0, 1.0], [2.0, 2.0]]
+    rest, travelled = remaining_path(path, np.array([2.1, 1.0]))
+    np.testing.assert_allclose(rest, [[2.0, 1.0], [2.0, 2.0]])
+    assert travelled == pytest.approx(3.0)
+    assert remaining_path(path, np.array([1.0, 1.0]))[1] == 0.0  # off the path: unchanged
+    np.testing.assert_allclose(remaining_path(path[:1], np.array([0.5, 0.0]))[0], path[:1])
+    # resumed 1.2 m along, its chunks end where the whole path's do (every metre from its start)
+    whole = resample_path(path, np.zeros(2), 1.0)
+    resumed = resample_path(rest, np.array([2.1, 1.0]), 1.0, travelled)
+    assert [c[-1].tolist() for c in resumed] == [c[-1].tolist() for c in whole[-len(resumed):]]
