@@ -1,18 +1,22 @@
 """Chaos: the issue's amplification and loose-value payloads fed into a real scan (issue 20).
 
 A plain Zenoh client on the demo's router (the watch's own session, as any peer on the
-``--listen`` endpoint would be) publishes, after NavGoal k, each payload of :func:`payloads` on
+``--listen`` endpoint would be) publishes, after NavGoal k - 1, each payload of :func:`payloads` on
 the topic it aims at: a NavGoal with a 4M-entry unknown key, a Recomposition holding 500k runner-up
 candidates, loose values (a bool version, a 2⁶⁴−1 iteration, a 1e300 stamp, a target at 1e308),
 a frame whose size contradicts its arrays, and a ScanDone that would end the scan. Every one must
 be rejected — the receiving services alive, not restarted, their rejections counted — with the
 scan ending as an undisturbed one does. Measured: the codec's rejection time and allocation for
-each payload (the work each receiving service does on it), and the RSS growth of capture (nav/goal),
-fusion (sensor/rgbd) and the recorder (every topic) across the whole volley.
+each payload (the work each receiving service does on it), and the memory growth of capture
+(nav/goal), fusion (sensor/rgbd) and the recorder (every topic): their peak RSS over the scan
+against the highest of the undisturbed scans' (a service's RSS grows during a scan anyway: the
+recorder's by ~100 MB, so its growth across the volley alone says little), with the growth across
+the volley window beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 import tracemalloc
 
@@ -109,12 +113,13 @@ def volley(figures: dict) -> Fault:
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             for name, pid in pids.items():
-                peak[name] = max(peak[name], psutil.Process(pid).memory_info().rss)
+                with contextlib.suppress(psutil.NoSuchProcess):  # the scan may end meanwhile
+                    peak[name] = max(peak[name], psutil.Process(pid).memory_info().rss)
             time.sleep(0.05)
         figures["pids"] = pids
         figures["rss_growth_mb"] = {name: round((peak[name] - before[name]) / 2**20, 1) for name in RECEIVERS}
 
-    return Fault("amplification and loose-value payloads", on("goal", FAULT_AT_VIEW), feed)
+    return Fault("amplification and loose-value payloads", on("goal", FAULT_AT_VIEW - 1), feed)
 
 
 @pytest.mark.slow
@@ -136,10 +141,12 @@ def test_amplification_payloads_are_rejected_during_a_scan(tiny_catalog, tmp_pat
     slowest = max(ms for ms, _ in costs.values())
     assert slowest < REJECT_MS, costs
     assert max(mb for _, mb in costs.values()) < GROWTH_MB, costs
-    assert max(figures["rss_growth_mb"].values()) < GROWTH_MB, figures["rss_growth_mb"]
+    undisturbed = {name: max(scan.report["peak_rss_mb"][name] for scan in baselines.scans) for name in RECEIVERS}
+    growth = {name: round(result.report["peak_rss_mb"][name] - undisturbed[name], 1) for name in RECEIVERS}
+    assert max(growth.values()) < GROWTH_MB, (growth, figures["rss_growth_mb"])
     fault_table.add("amplification", fault.name, "the bounded decoder rejects each before building it; services "
                     f"log and count it ({counted(result.report)})", result, baselines,
                     reject_ms={name: round(ms, 2) for name, (ms, _) in costs.items()},
                     codec_peak_mb={name: round(mb, 2) for name, (_, mb) in costs.items()},
                     payload_mb={name: round(size / 2**20, 2) for name, _, size in sent},
-                    rss_growth_mb=figures["rss_growth_mb"])
+                    peak_rss_growth_mb=growth, volley_window_rss_growth_mb=figures["rss_growth_mb"])
