@@ -53,7 +53,8 @@ class FusionService(Service):
         self.counters.update(frames=0, rejected_frames=0, views=0, segmented_frames=0, unsegmented_frames=0)
         self._frames_in_view = 0
         self._last_frame_seq = -1
-        """Highest sequence number of the frames received since the last view."""
+        """Sequence number of the latest frame received since the last view (frames come in order; a
+        restarted capture numbers its frames from 0 again, so this is the latest, not the highest)."""
         self._first_frame_seq: int | None = None
         """Lowest sequence number of the frames received since the last view (None: none came)."""
         self._refused_view = -1
@@ -153,7 +154,10 @@ class FusionService(Service):
 
     def integrate(self, frame: RGBDFrame) -> None:
         """Integrate one frame, then finish a view that was waiting for it."""
-        self._last_frame_seq = max(self._last_frame_seq, frame.header.seq)
+        if frame.header.seq < self._last_frame_seq:  # capture restarted: its sequence numbers begin again
+            event(self.log, logging.INFO, "frame sequence went back (a restarted capture)", seq=frame.header.seq,
+                  latest=self._last_frame_seq)
+        self._last_frame_seq = frame.header.seq  # frames come in order: the latest is the view's furthest
         if self._first_frame_seq is None or frame.header.seq < self._first_frame_seq:
             self._first_frame_seq = frame.header.seq
         try:

@@ -169,3 +169,32 @@ def test_a_fusion_whose_loop_stood_still_announces_its_latest_state():
     assert published == ["state 1"] and fusion.counters["freezes_announced"] == 1
     FusionService.check_frozen(fusion)
     assert published == ["state 1"]
+
+
+def test_a_view_waits_for_its_last_frame_when_a_restarted_capture_numbers_frames_again():
+    """The frame taken before capture died had seq 7; the restarted capture's view is seqs 0-1:
+    the view is finished on seq 1, not at once because 7 >= 1 (its last frame then fell into the
+    next view)."""
+    import logging
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from common.messages import RGBDFrame, ViewDone
+    from services.fusion.scene import FusionConfig
+    from services.fusion.service import FusionService
+
+    finished = []
+    fusion = SimpleNamespace(config=FusionConfig(), fusion=SimpleNamespace(integrate=lambda frame: None),
+                             counters=Counter(), log=logging.getLogger("test"), _frames_in_view=0,
+                             _last_frame_seq=-1, _first_frame_seq=None, _pending=None)
+    fusion.finish_or_refuse = lambda view: finished.append(view.iteration)
+
+    def frame(seq):
+        return RGBDFrame().stamped("r1", "s1", seq)
+
+    FusionService.integrate(fusion, frame(7))  # before capture died
+    fusion._pending = (ViewDone(iteration=2, first_seq=0, last_seq=1), 1e18)
+    FusionService.integrate(fusion, frame(0))
+    assert finished == []  # seq 1 is still to come
+    FusionService.integrate(fusion, frame(1))
+    assert finished == [2]
