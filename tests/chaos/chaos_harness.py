@@ -177,8 +177,9 @@ def kill(name: str, service: str, trigger: Callable[[str, int], bool],
 
 
 def pause(name: str, service: str, trigger: Callable[[str, int], bool], pause_s: float = 30.0) -> Fault:
-    """SIGSTOP ``service`` at ``trigger`` and SIGCONT it ``pause_s`` later (a hung process: its
-    liveliness token and sessions stay, it answers nothing). Its detail: the pid paused."""
+    """SIGSTOP ``service`` at ``trigger`` and SIGCONT it ``pause_s`` later (a hung process: it
+    answers nothing, and once Zenoh's lease runs out its sessions and liveliness tokens drop, with
+    what was sent to it meanwhile). Its detail: the pid paused."""
     stopped: dict[str, int] = {}
 
     def immediate() -> int:

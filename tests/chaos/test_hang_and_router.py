@@ -1,8 +1,9 @@
 """Chaos: a hung process and a lost router during a real distributed scan (issue 20).
 
-A hung process is SIGSTOPped for 30 s and then SIGCONTed (its liveliness token stays: nothing
-tells the others it is gone, its peers' calls and messages go unanswered): fusion in the middle
-of a view, the perception worker as the planner's expert calls reach it. The router is closed
+A hung process is SIGSTOPped for 30 s and then SIGCONTed (its peers' calls and messages go
+unanswered; past Zenoh's lease its sessions and liveliness tokens drop, and what was published to
+it meanwhile is lost): fusion in the middle of a view, the perception worker as the planner's
+expert calls reach it. The router is closed
 and opened again on its endpoint (every message published meanwhile is lost, every client
 reconnects by itself) after a goal, in the middle of a view, and at the scan's end (its last
 recomposition, with the ScanDone right behind it). Each scan must end normally with its objects
@@ -26,12 +27,12 @@ from chaos_harness import (
 
 PAUSES = {
     "fusion": (lambda: pause("SIGSTOP fusion 30 s mid-view", "fusion", mid_view(FAULT_AT_VIEW)),
-               "SIGCONT: fusion takes the frames and the view queued for it; the planner waits (state "
-               "watchdog 60 s), capture's goal answered"),
+               "SIGCONT: fusion, whose loop stood still, announces its latest state; the planner resends the "
+               "view's goal, capture resends its frames"),
     "perception": (lambda: pause("SIGSTOP the perception worker 30 s in the planner's call", "perception",
                                  on("view", FAULT_AT_VIEW)),
-                   "the planner's call times out and is retried; the step goes on without the expert "
-                   "(counted) and the next views' calls reach the resumed worker"),
+                   "the planner's call fails; once the worker's liveliness drops the planner holds its step "
+                   "until the resumed worker is back"),
 }
 ROUTER = {
     "after-goal": (on("goal", FAULT_AT_VIEW), "the goal's answers lost: the planner resends the unanswered goal, "
