@@ -19,7 +19,9 @@ exited, and SIGTERM could not help: its handler only asked a loop that no longer
 The runtime now closes the session whatever happened; and in case something still holds the
 process (a handler stuck in a library call, a ``session.close()`` that blocks, an atexit hook),
 :func:`exit_process` gives the interpreter's shutdown a grace period and then calls
-``os._exit`` with the exit code.
+``os._exit`` with the exit code. A SIGTERM also arms faulthandler's timer at once, so even a
+process whose main thread itself blocks (an expert worker once logged "stopping" and then hung
+for minutes) dumps its stacks and exits 1 within about 11 s.
 """
 
 from __future__ import annotations
@@ -69,6 +71,9 @@ def run_service(service: Service, *, stop_grace_s: float = STOP_GRACE_S) -> int:
 
     def on_signal(signum: int, _frame: object) -> None:
         if not received:
+            # The last resort, armed first: whatever blocks from here on (this very handler, a
+            # write to a full pipe, the GIL held in C), a C thread dumps every stack and exits 1.
+            faulthandler.dump_traceback_later(stop_grace_s + EXIT_GRACE_S + 2.0, exit=True)
             event(log, logging.INFO, "stopping", signal=signal.Signals(signum).name)
         received.append(signum)
         service.stop()

@@ -178,6 +178,24 @@ def test_sigterm_ends_a_call_to_an_expert_that_never_answers(router, tmp_path):
     assert "abandoned, stopping" in output and "Traceback" not in output
 
 
+def test_a_process_whose_stop_blocks_still_ends_after_sigterm(router, tmp_path):
+    """The backstop: a main thread blocked for good in the stop path cannot keep the process; it
+    dumps its stacks and exits 1 within the stop and exit graces (and faulthandler's 2 s)."""
+    config = write_config(tmp_path / "deployment.json", router.endpoint)
+    service = ServiceProcess("stack_services:StopBlocks", config, tmp_path / "service.log", tmp_path)
+    try:
+        assert service.wait_for(" started ", timeout_s=60), service.output()
+        started = time.monotonic()
+        service.process.send_signal(signal.SIGTERM)
+        code = service.process.wait(timeout=30)
+        took_s = time.monotonic() - started
+    finally:
+        service.kill()
+    output = service.output()
+    assert code == 1 and "stop blocks" in output and "Timeout (0:00:11)!" in output, output
+    assert took_s < 13.0, took_s
+
+
 def test_exit_process_does_not_wait_for_a_thread_that_never_ends():
     script = ("import threading\n"
               "from common.service_process import exit_process\n"

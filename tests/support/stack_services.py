@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -102,6 +103,17 @@ class FatalTimer(Service):
 
     def give_up(self) -> None:
         raise ServiceFatal("the camera is gone")
+
+
+class StopBlocks(Service):
+    """A per-robot service whose stop never returns: the main thread blocks in the signal handler."""
+
+    name = "stopblocks"
+
+    def stop(self) -> None:
+        super().stop()
+        self.log.info("stop blocks")
+        threading.Event().wait()
 
 
 class WaitsOnExpert(Service):
