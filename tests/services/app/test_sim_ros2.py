@@ -173,7 +173,8 @@ def test_a_twist_moves_the_odometry_by_its_velocity_times_its_duration(sim_robot
     assert (true.x, true.y, true.yaw) == pytest.approx((end.x, end.y, end.yaw), abs=1e-6)
     assert robot.simulator.robot_pose == robot.drive.true_pose
     arrivals = [at for at, _ in odom.samples]
-    assert 40 <= (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) <= 55  # ~50 Hz
+    # ~50 Hz; a loaded machine stretches the publisher's sleeps (38 Hz seen beside a chaos run)
+    assert 30 <= (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) <= 55
 
 
 def test_the_base_stops_on_its_cmd_vel_timeout(sim_robot):
