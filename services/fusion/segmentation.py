@@ -14,7 +14,6 @@ request costs the pool a few tens of milliseconds, which keeps fusion's rate abo
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -24,7 +23,7 @@ import cv2
 import numpy as np
 
 from common.messages import RGBDFrame
-from common.rpc import NoWorkers, RpcFailure, WorkerPool
+from common.rpc import RpcFailure, WorkerPool
 from common.rpc_messages import FrameMasks, SegmentFrame, SegmentReply, SegmentRequest
 
 
@@ -111,26 +110,15 @@ def erode_labels(mask: np.ndarray, radius_px: int) -> np.ndarray:
 
 
 def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConfig) -> RGBDFrame:
-    """``frame`` with the pool's masks; a frame that carries a mask comes back as it is.
-
-    With no worker alive the frame waits up to ``wait_for_workers_s`` for one to come up — also
-    when the workers drop out in the middle of the call (a restarted router ends every query and
-    liveliness token at once): the call is made again once one is back, so a frame is integrated
-    without objects only when no worker came within the wait. Raises :class:`common.rpc.RpcFailure`."""
+    """``frame`` with the pool's masks, waiting up to ``wait_for_workers_s`` for a worker when none
+    is alive; a frame that carries a mask comes back as it is. Raises :class:`common.rpc.RpcFailure`."""
     if frame.instance_mask is not None:
         return frame
+    if not pool.workers():
+        pool.wait_for_workers(1, config.wait_for_workers_s)
     request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
-    deadline = time.monotonic() + config.wait_for_workers_s
-    while True:
-        if not pool.workers():
-            pool.wait_for_workers(1, max(0.0, deadline - time.monotonic()))
-        try:
-            reply = pool.call("segment", request, SegmentReply)
-        except NoWorkers:
-            if time.monotonic() >= deadline:
-                raise
-            continue
-        return with_masks(frame, reply.results[0], config)
+    reply = pool.call("segment", request, SegmentReply)
+    return with_masks(frame, reply.results[0], config)
 
 
 class SegmentingQueue:

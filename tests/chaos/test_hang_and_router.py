@@ -39,9 +39,8 @@ ROUTER = {
                                               "capture resends the view"),
     "mid-view": (mid_view(FAULT_AT_VIEW), "the view's frames lost: fusion refuses the view once, the planner "
                                           "resends its goal, capture resends the frames"),
-    "scan-end": (on("view", LAST_VIEW), "down as the last view ends: a segmentation call that lost its worker "
-                                        "waits for it and is made again; a lost ScanDone is asked for by the "
-                                        "recorder and the runner"),
+    "scan-end": (on("recomposition", LAST_VIEW), "the ScanDone lost: the recorder and the runner ask the planner "
+                                                 "for the scan's end"),
 }
 
 

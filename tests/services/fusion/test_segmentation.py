@@ -6,17 +6,15 @@ import time
 from dataclasses import replace
 
 import numpy as np
-import pytest
 from bus_messages import receive  # tests/support, on sys.path via conftest
 
 from common import keys
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, InstanceLabel, RGBDFrame, SceneState
-from common.rpc import NoWorkers
-from common.rpc_messages import FrameMasks, SegmentReply
+from common.rpc_messages import FrameMasks
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
-from services.fusion.segmentation import FusionSegmentationConfig, request_frame, segmented, with_masks
+from services.fusion.segmentation import FusionSegmentationConfig, request_frame, with_masks
 
 
 def _frame(width: int = 640, height: int = 480) -> RGBDFrame:
@@ -115,40 +113,3 @@ def test_without_an_expert_frames_still_build_the_grid(room_scans, tmp_path):
         assert health.counters["unsegmented_frames"] == sent and health.counters["frames"] == sent
         assert not state.objects and (state.grid.cells > 0).sum() > 100
         session.close()
-
-
-class _DroppingPool:
-    """A segmentation pool whose workers drop out for the first ``drops`` calls (a router restart
-    ends every query and liveliness token at once), then answer with one chair."""
-
-    def __init__(self, drops: int):
-        self.drops, self.calls = drops, 0
-
-    def workers(self) -> list[str]:
-        return ["w0"]
-
-    def wait_for_workers(self, count: int, timeout_s: float) -> bool:
-        return True
-
-    def call(self, method: str, request, reply_type):
-        self.calls += 1
-        if self.calls <= self.drops:
-            raise NoWorkers("no live segmentation worker")
-        small = np.zeros((120, 160), np.int32)
-        small[30:60, 40:80] = 1
-        return SegmentReply(results=[FrameMasks(instance_mask=small,
-                                                instances=[InstanceLabel(label=1, category="chair", score=0.9)])])
-
-
-def test_a_frame_whose_workers_drop_out_mid_call_is_segmented_once_one_is_back():
-    pool = _DroppingPool(drops=2)
-    masked = segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=5.0, edge_erosion_px=0))
-    assert pool.calls == 3 and np.count_nonzero(masked.instance_mask == 1) == 120 * 160
-
-
-def test_a_frame_gives_up_on_workers_that_stay_away_after_its_wait():
-    pool = _DroppingPool(drops=10**9)
-    started = time.monotonic()
-    with pytest.raises(NoWorkers):
-        segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=0.2))
-    assert time.monotonic() - started < 1.0
