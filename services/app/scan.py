@@ -252,8 +252,9 @@ def run_scans(scans: list[tuple[DeploymentConfig, Path]], specs: list[ServiceSpe
         deadline = started + timeout_s
         done = [False] * len(monitors)
         while not all(done):
+            pids = stack.pids()
             for index, monitor in enumerate(monitors):  # a finished scan's monitor keeps draining its inbox
-                monitor.set_pids(stack.pids())
+                monitor.set_pids(pids)
                 done[index] = monitor.poll(0.2 / len(monitors))
             if on_progress:
                 on_progress(monitors[0].progress)

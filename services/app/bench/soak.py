@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import psutil
 
-from services.app.bench.transport import streams
+from services.app.bench.transport import ROBOT, streams
 from services.app.launcher import EmbeddedRouter
 
 RATE_HZ = 30.0
@@ -25,7 +25,7 @@ def run(quick: bool = False) -> dict[str, float | int]:
     router = EmbeddedRouter()
     router_rss = psutil.Process().memory_info().rss
     try:
-        stream = streams(router.endpoint, count, RATE_HZ)["bench"]
+        stream = streams(router.endpoint, count, RATE_HZ)[ROBOT]
     finally:
         router_growth_mb = (psutil.Process().memory_info().rss - router_rss) / 2**20
         router.close()

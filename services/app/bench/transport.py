@@ -127,7 +127,7 @@ def _publisher(endpoint: str, robot: str, count: int, rate_hz: float, shared_mem
 
 
 def streams(endpoint: str, count: int, rate_hz: float, *, shared_memory: bool = True,
-            robots: Sequence[str] = ("bench",)) -> dict[str, Stream]:
+            robots: Sequence[str] = (ROBOT,)) -> dict[str, Stream]:
     """Each robot's frames, ``count`` at ``rate_hz`` (0: as fast as they go), from a publisher
     process to a subscriber process through the router at ``endpoint``, all robots at once."""
     context = mp.get_context("spawn")
@@ -231,9 +231,9 @@ def run(quick: bool = False) -> dict[str, float]:
     count = 60 if quick else 300
     router = EmbeddedRouter()
     try:
-        shared = streams(router.endpoint, count, 30.0)["bench"]
-        copied = streams(router.endpoint, count, 30.0, shared_memory=False)["bench"]
-        flood = streams(router.endpoint, count, 0.0)["bench"]
+        shared = streams(router.endpoint, count, 30.0)[ROBOT]
+        copied = streams(router.endpoint, count, 30.0, shared_memory=False)[ROBOT]
+        flood = streams(router.endpoint, count, 0.0)[ROBOT]
         two = streams(router.endpoint, count, 30.0, robots=("bench-a", "bench-b"))
     finally:
         router.close()
