@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import struct
 import sys
 import time
 import types
@@ -265,11 +266,18 @@ def _encode_value(value: Any, meta: Any = None) -> Any:
 
 def encode(msg: Message) -> bytes:
     """Serialise a message to its msgpack wire form (arrays cast to their declared dtypes)."""
-    body = {f.name: _encode_value(getattr(msg, f.name), f.metadata)
-            for f in dataclasses.fields(msg) if f.name != "header"}
+    fields = [f for f in dataclasses.fields(msg) if f.name != "header"]
+    body = {f.name: _encode_value(getattr(msg, f.name), f.metadata) for f in fields}
     head = dataclasses.asdict(msg.header)
-    return msgpack.packb({"type": type(msg).__name__, "version": type(msg).VERSION, **head, **body},
-                         use_bin_type=True)
+    # Sized up front for the message's own arrays (a frame's megabytes), so the packer does not
+    # copy them again each time its buffer grows; nested arrays still grow it.
+    arrays = sum(len(body[f.name]["data"]) for f in fields if "array" in f.metadata and body[f.name] is not None)
+    packer = msgpack.Packer(use_bin_type=True, buf_size=arrays + _ENCODE_SLACK_BYTES)
+    return packer.pack({"type": type(msg).__name__, "version": type(msg).VERSION, **head, **body})
+
+
+_ENCODE_SLACK_BYTES = 64 * 1024
+"""The packer's buffer beyond a message's own arrays (everything else of a frame is far less)."""
 
 
 # ---------------------------------------------------------------- decoding
@@ -278,7 +286,8 @@ def encode(msg: Message) -> bytes:
 # walks the payload one item at a time: it reads a map's or an array's header, checks the
 # count against what the schema allows there (and against the message's item budget) before
 # reading one entry, rejects an unknown key before its value is parsed, and only hands whole
-# values to msgpack for scalars, strs and bins, whose sizes the Unpacker caps per message type.
+# values to msgpack for scalars, strs and bins, whose sizes it checks first against the caps of
+# the message type.
 
 
 def _fail(path: str, what: str) -> typing.NoReturn:
@@ -304,8 +313,15 @@ def _kinds() -> tuple[str, ...]:
 
 _KIND = _kinds()
 """msgpack kind of each first byte: int, map, array, str, nil, bool, bin, ext, float, invalid."""
-_BIN_LENGTH_BYTES = {0xC4: 1, 0xC5: 2, 0xC6: 4}
-"""The width of a bin's length after its first byte (bin 8, bin 16, bin 32)."""
+_SIZED = {0xC4: 1, 0xC5: 2, 0xC6: 4, 0xD9: 1, 0xDA: 2, 0xDB: 4}
+"""Items whose first byte is followed by a length of this many bytes, then that many bytes (bin, str)."""
+_FIXED_SIZE = {0xC0: 1, 0xC2: 1, 0xC3: 1, 0xCA: 5, 0xCB: 9, 0xCC: 2, 0xCD: 3, 0xCE: 5, 0xCF: 9,
+               0xD0: 2, 0xD1: 3, 0xD2: 5, 0xD3: 9}
+"""Wire size of each scalar whose size its first byte fixes (nil, bools, floats, ints)."""
+_CONSTANTS = {0xC0: None, 0xC2: False, 0xC3: True}
+"""The one-byte scalars: nil, false, true."""
+_COUNT_BYTES = {0xDC: 2, 0xDD: 4, 0xDE: 2, 0xDF: 4}
+"""The width of an array 16/32 or map 16/32 header's count after its first byte."""
 
 
 @dataclass(frozen=True)
@@ -370,32 +386,45 @@ def limits_of(cls: type[Message]) -> Limits:
 
 
 class _Reader:
-    """A cursor over one payload that reads a msgpack item only when the schema asks for it."""
+    """A cursor over one payload that reads a msgpack item only when the schema asks for it.
+
+    It walks the payload's item headers itself and hands msgpack the exact bytes of each scalar
+    it asks for, so no part of the payload is copied (a frame's arrays are megabytes) and no
+    value is built that the schema did not ask for."""
 
     def __init__(self, payload: bytes | bytearray | memoryview, max_bin_len: int, max_items: int):
         self._bytes = memoryview(payload).cast("B")
-        self._unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=max(len(self._bytes), 1),
-                                          max_bin_len=max_bin_len, max_str_len=4 * MAX_STRING_CHARS,
-                                          max_array_len=0, max_map_len=0, max_ext_len=0)
-        self._unpacker.feed(self._bytes)
+        self._offset = 0
         self._max_bin_len = max_bin_len
         self.items_left = self.max_items = max_items
 
     def kind(self, path: str) -> str:
         """The msgpack kind of the next item."""
-        offset = self._unpacker.tell()
-        if offset >= len(self._bytes):
+        if self._offset >= len(self._bytes):
             _fail(path, "payload ends early")
-        return _KIND[self._bytes[offset]]
+        return _KIND[self._bytes[self._offset]]
 
     def at_end(self) -> bool:
-        return self._unpacker.tell() == len(self._bytes)
+        return self._offset == len(self._bytes)
+
+    def _take(self, path: str, size: int) -> memoryview:
+        """The next ``size`` bytes, moving past them."""
+        start, end = self._offset, self._offset + size
+        if end > len(self._bytes):
+            _fail(path, "payload ends early")
+        self._offset = end
+        return self._bytes[start:end]
+
+    def _length(self, path: str, width: int) -> int:
+        return int.from_bytes(self._take(path, width), "big")
 
     def _header(self, kind: str, path: str, most: int | None, what: str, spend: int | None = None) -> int:
         found = self.kind(path)
         if found != kind:
             _fail(path, f"expected {what}, got a msgpack {found}")
-        count = self._unpacker.read_map_header() if kind == "map" else self._unpacker.read_array_header()
+        first = self._bytes[self._offset]
+        self._offset += 1
+        count = first & 0x0F if first < 0xA0 else self._length(path, _COUNT_BYTES[first])
         if most is not None and count > most:
             _fail(path, f"expected {what} of at most {most} entries, got {count}")
         self.items_left -= count if spend is None else min(count, spend)
@@ -414,39 +443,61 @@ class _Reader:
         must be unknown or repeated, and the caller rejects that key by name."""
         return self._header("map", path, None, what, spend=keys)
 
-    def scalar(self, path: str) -> Any:
-        """The next item, which must not be a map or an array."""
+    def _scalar_bytes(self, path: str) -> memoryview:
+        """The whole wire form of the next item, which must be a scalar within its size caps."""
         kind = self.kind(path)
-        if kind in ("map", "array"):
+        first = self._bytes[self._offset]
+        if kind in ("map", "array", "ext", "invalid"):
             _fail(path, f"expected a scalar, got a msgpack {kind}")
-        return self._unpacker.unpack()
+        start = self._offset
+        if kind == "str" and first <= 0xBF:
+            length, most = first & 0x1F, 4 * MAX_STRING_CHARS
+            self._offset += 1
+        elif first in _SIZED:
+            self._offset += 1
+            length = self._length(path, _SIZED[first])
+            most = self._max_bin_len if kind == "bin" else 4 * MAX_STRING_CHARS
+        else:
+            self._offset += _FIXED_SIZE.get(first, 1)
+            length, most = 0, 0
+        if length > most:
+            _fail(path, f"a {kind} of {length} bytes exceeds the {most} allowed here")
+        self._take(path, length)
+        return self._bytes[start:self._offset]
+
+    def scalar(self, path: str) -> Any:
+        """The next item, which must not be a map or an array.
+
+        The forms the encoder writes most (small ints, nil and bools, short strs, float64s) are
+        read here; msgpack reads every other."""
+        offset = self._offset
+        first = self._bytes[offset] if offset < len(self._bytes) else None
+        if first is not None and (first < 0x80 or first >= 0xE0):
+            self._offset += 1
+            return first if first < 0x80 else first - 0x100
+        if first in _CONSTANTS:
+            self._offset += 1
+            return _CONSTANTS[first]
+        if first == 0xCB:
+            return struct.unpack(">d", self._take(path, 9)[1:])[0]
+        if first is not None and 0xA0 <= first <= 0xBF:
+            return str(self._take(path, 1 + (first & 0x1F))[1:], "utf-8")
+        return msgpack.unpackb(self._scalar_bytes(path), raw=False)
 
     def binary(self, path: str) -> memoryview:
-        """The next item, which must be a bin, as a view of the payload (no copy: a frame's
-        arrays are megabytes)."""
-        offset = self._unpacker.tell()
+        """The next item, which must be a bin, as a view of the payload (no copy)."""
         kind = self.kind(path)
         if kind != "bin":
             _fail(path, f"expected bin, got a msgpack {kind}")
-        width = _BIN_LENGTH_BYTES[self._bytes[offset]]
-        start = offset + 1 + width
-        length = int.from_bytes(self._bytes[offset + 1:start], "big")
-        if length > self._max_bin_len:
-            _fail(path, f"a bin of {length} bytes exceeds the type's {self._max_bin_len}")
-        if start + length > len(self._bytes):
-            _fail(path, "payload ends early")
-        self._unpacker.skip()
-        return self._bytes[start:start + length]
+        first = self._bytes[self._offset]
+        return self._scalar_bytes(path)[1 + _SIZED[first]:]
 
     def key(self, path: str) -> str:
         """The next map key, which must be a str."""
         kind = self.kind(path)
         if kind != "str":
             _fail(path, f"keys must be str, got a msgpack {kind}")
-        return self._unpacker.unpack()
-
-    def skip(self) -> None:
-        self._unpacker.skip()
+        return self.scalar(path)
 
 
 def _check_array(raw: dict, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
@@ -670,13 +721,20 @@ def _leading_type_name(payload: memoryview) -> str | None:
 def _message_type(payload: bytes | bytearray | memoryview) -> type[Message]:
     """The registered type a payload names, found without building any value but ``type``."""
     name = _leading_type_name(memoryview(payload).cast("B"))
-    if name is None:
-        reader = _Reader(payload, max_bin_len=0, max_items=len(HEADER_KEYS) + max(len(_plan(c)) for c in REGISTRY.values()))
-        for _ in range(reader.record_header("message", reader.max_items, "a message map")):
-            if reader.key("message") == "type":
-                name = reader.scalar("type")
+    if name is None:  # keys in another order than the encoder's: msgpack's own skip passes the others
+        unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=max(len(payload), 1),
+                                    max_bin_len=0, max_str_len=4 * MAX_STRING_CHARS, max_array_len=0,
+                                    max_map_len=0, max_ext_len=0)
+        unpacker.feed(payload)
+        most = len(HEADER_KEYS) + max(len(_plan(c)) for c in REGISTRY.values())
+        entries = unpacker.read_map_header()
+        if entries > most:
+            _fail("message", f"a message map of {entries} keys, at most {most} expected")
+        for _ in range(entries):
+            if unpacker.unpack() == "type":
+                name = unpacker.unpack()
                 break
-            reader.skip()
+            unpacker.skip()
         else:
             _fail("type", "missing")
     cls = REGISTRY.get(name) if isinstance(name, str) else None

@@ -38,6 +38,21 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 C = TypeVar("C")
 
+_MIB = 1024 * 1024
+RECEIVE_LIMITS = {
+    "capture": 64 * _MIB,  # goals, corrections, recompositions (~40 kB seen); a ROS 2 camera's images (4K RGB: 25 MB)
+    "fusion": 128 * _MIB,  # frames (640x480: 1.5 MB; 4K colour, depth and mask: 75 MB) and their masks
+    "planner": 64 * _MIB,  # fusion states (1.8 MB seen in the simulator's rooms) and the experts' replies
+    "segmentation": 128 * _MIB,  # frames to segment, as fusion's
+    "perception": 64 * _MIB,  # object point clouds (fusion states' order)
+    "retrieval": 64 * _MIB,  # shape queries
+    "operator": 4 * _MIB,  # operator states
+}
+"""Default receive limit per role, bytes: the largest message the role takes in at a 4K camera,
+with room to spare. A message over its receiver's limit is dropped by Zenoh on the way in, before
+any of it is buffered past the limit; the session lives on. Roles that take in everything (the
+recorder, the viewer) and roles not named keep ``transport.max_message_bytes``."""
+
 
 @dataclass
 class TransportConfig:
@@ -56,7 +71,12 @@ class TransportConfig:
     max_message_bytes: int = 256 * 1024 * 1024 + 64 * 1024
     """Largest Zenoh message this process takes in, bytes (Zenoh's own default is 1 GiB): the
     codec's largest legal message (256 MiB) plus room for Zenoh's framing, so nothing bigger is
-    even buffered; a zenoh config file's smaller value is kept."""
+    even buffered; a zenoh config file's smaller value is kept. A service takes in at most its
+    role's receive limit (``receive_limits``) within it."""
+    receive_limits: dict[str, int] = field(default_factory=dict)
+    """Per role (``capture``, ``fusion``...), the largest Zenoh message that role's process takes
+    in, bytes, in place of RECEIVE_LIMITS' default for it (docs/deployment.md); never more than
+    ``max_message_bytes``."""
     shared_memory_bytes: int = 32 * 1024 * 1024
     """Zenoh shared memory this process publishes its large messages (frames, fusion states,
     recompositions) from, bytes; 0 turns shared memory off, sending and receiving. Between

@@ -219,7 +219,8 @@ class Service:
     def start(self, bus: Bus | None = None) -> None:
         """Open the session (or use ``bus``), configure, declare liveliness, go live."""
         transport = self.deployment.transport
-        self.bus = bus or Bus(open_session(transport), self.robot, self.scan, shared_memory=SharedMemory.of(transport))
+        self.bus = bus or Bus(open_session(transport, role=self.name), self.robot, self.scan,
+                              shared_memory=SharedMemory.of(transport))
         self.configure()
         if not self.per_robot:
             self.serve("probe", Probe, self._probe)

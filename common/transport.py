@@ -36,13 +36,31 @@ from typing import Any
 import zenoh
 
 from common.codec import Message, encode
-from common.config import TransportConfig
+from common.config import RECEIVE_LIMITS, TransportConfig
 
 log = logging.getLogger(__name__)
 
 
-def zenoh_config(transport: TransportConfig) -> zenoh.Config:
-    """A ``zenoh.Config`` from a config file (if any) with explicit overrides applied."""
+def receive_limit(transport: TransportConfig, role: str | None) -> int:
+    """The largest message a process of ``role`` takes in (None: any process), bytes:
+    ``transport.receive_limits`` or :data:`common.config.RECEIVE_LIMITS` for the role, within
+    ``transport.max_message_bytes``."""
+    from common.acl import ROLES
+
+    unknown = sorted(set(transport.receive_limits) - set(ROLES))
+    if unknown:
+        raise ValueError(f"transport.receive_limits: unknown role(s) {unknown}, expected some of {list(ROLES)}")
+    for name, limit in {"max_message_bytes": transport.max_message_bytes,
+                        **{f"receive_limits.{r}": v for r, v in transport.receive_limits.items()}}.items():
+        if type(limit) is not int or limit < 1024:
+            raise ValueError(f"transport.{name}: expected an int >= 1024, got {limit!r}")
+    limits = {**RECEIVE_LIMITS, **transport.receive_limits}
+    return min(limits.get(role, transport.max_message_bytes), transport.max_message_bytes)
+
+
+def zenoh_config(transport: TransportConfig, role: str | None = None) -> zenoh.Config:
+    """A ``zenoh.Config`` from a config file (if any) with explicit overrides applied; ``role``:
+    the service the session is for, whose receive limit it gets (:func:`receive_limit`)."""
     config = zenoh.Config.from_file(transport.zenoh_config) if transport.zenoh_config else zenoh.Config()
     if transport.mode not in ("client", "peer", "router"):
         raise ValueError(f"transport.mode: expected client, peer or router, got {transport.mode!r}")
@@ -59,10 +77,8 @@ def zenoh_config(transport: TransportConfig) -> zenoh.Config:
     # Zenoh's own optimisation copies every payload over 3 KiB into a 16 MiB pool of each process;
     # only the large messages gain from shared memory, and those come from SharedMemory's pool.
     config.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
-    if transport.max_message_bytes < 1024:
-        raise ValueError(f"transport.max_message_bytes: expected >= 1024, got {transport.max_message_bytes}")
     configured = json.loads(config.get_json("transport/link/rx/max_message_size"))
-    config.insert_json5("transport/link/rx/max_message_size", str(min(configured, transport.max_message_bytes)))
+    config.insert_json5("transport/link/rx/max_message_size", str(min(configured, receive_limit(transport, role))))
     check_listening(config, transport.mode)
     return config
 
@@ -96,9 +112,10 @@ def check_listening(config: zenoh.Config, mode: str) -> None:
                          "the zenoh config), or peers learn of and connect to each other around the router")
 
 
-def open_session(transport: TransportConfig, retry_s: float = 10.0) -> zenoh.Session:
-    """Open a session; a client retries while its router is not up yet (for ``retry_s``)."""
-    config = zenoh_config(transport)
+def open_session(transport: TransportConfig, retry_s: float = 10.0, role: str | None = None) -> zenoh.Session:
+    """Open a session (for a process of ``role``, see :func:`zenoh_config`); a client retries while
+    its router is not up yet (for ``retry_s``)."""
+    config = zenoh_config(transport, role)
     deadline = time.monotonic() + retry_s
     while True:
         try:

@@ -427,3 +427,16 @@ def test_a_frames_arrays_view_the_payload_and_a_bin_is_bounded_by_it():
     lying = payload[:at] + bytes([255]) + payload[at + 1:]
     with pytest.raises(MessageError, match=r"depth.data.*(payload ends early|needs 48 bytes)"):
         decode(lying, m.RGBDFrame)
+
+
+@pytest.mark.parametrize("value", [0, 127, 128, 255, 256, 2**16, 2**31 - 1])
+def test_every_msgpack_width_of_a_scalar_reads_as_msgpack_reads_it(value):
+    """The decoder reads small ints, nil, bools, short strs and float64s itself and leaves every
+    other form to msgpack: another language's encoder may pick any width (float32, str8, uint64)."""
+    goal = m.NavGoal(iteration=value, target=m.RobotPose(1.5, -2.0, 0.25), path=np.zeros((0, 2)))
+    raw = _raw(goal.stamped("robot-with-a-name-past-31-characters", "s", value))
+    for single_float in (False, True):
+        back = decode(msgpack.packb(raw, use_bin_type=True, use_single_float=single_float), m.NavGoal)
+        assert (back.header.seq, back.iteration) == (value, value)
+        assert back.header.robot == "robot-with-a-name-past-31-characters" and back.header.scan == "s"
+        assert (back.target.x, back.target.y, back.target.yaw) == (1.5, -2.0, 0.25)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import zenoh
 
 from common import keys
 from common.codec import decode
-from common.config import DeploymentConfig, TransportConfig
+from common.config import RECEIVE_LIMITS, DeploymentConfig, TransportConfig
 from common.messages import NavGoal, RGBDFrame, RobotPose
 from common.transport import (
     Bus,
@@ -55,6 +56,48 @@ def test_a_message_beyond_the_receive_limit_is_never_taken_in(router):
     assert heard == [256 << 10]  # the 2 MiB message was dropped on the way in, the next one came
     with pytest.raises(ValueError, match="max_message_bytes"):
         zenoh_config(TransportConfig(max_message_bytes=10))
+
+
+def test_each_role_takes_in_at_most_its_receive_limit(router):
+    """A service's session gets its role's limit (RECEIVE_LIMITS, or the config's own), within
+    max_message_bytes; the recorder, which takes in everything, keeps max_message_bytes."""
+    def rx(transport: TransportConfig, role: str | None) -> int:
+        return json.loads(zenoh_config(transport, role).get_json("transport/link/rx/max_message_size"))
+
+    default = TransportConfig()
+    assert rx(default, "capture") == 64 << 20 and rx(default, "fusion") == 128 << 20
+    assert rx(default, "recorder") == rx(default, None) == default.max_message_bytes
+    assert rx(TransportConfig(receive_limits={"capture": 8 << 20}), "capture") == 8 << 20
+    assert rx(TransportConfig(max_message_bytes=16 << 20), "fusion") == 16 << 20  # the cap wins
+    with pytest.raises(ValueError, match=r"unknown role\(s\) \['captur'\]"):
+        zenoh_config(TransportConfig(receive_limits={"captur": 8 << 20}), "capture")
+    with pytest.raises(ValueError, match="receive_limits.planner: expected an int >= 1024"):
+        zenoh_config(TransportConfig(receive_limits={"planner": 10}), "planner")
+
+    operator = open_session(TransportConfig(connect=[router.endpoint]), role="operator")  # 4 MiB
+    sender = open_session(TransportConfig(connect=[router.endpoint]))
+    heard: list[int] = []
+    operator.declare_subscriber("limit/role", lambda sample: heard.append(len(sample.payload.to_bytes())))
+    time.sleep(0.5)
+    try:
+        for size in (5 << 20, 3 << 20):
+            sender.put("limit/role", bytes(size))
+        deadline = time.monotonic() + 5
+        while not heard and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+    finally:
+        sender.close()
+        operator.close()
+    assert heard == [3 << 20]
+
+
+def test_the_deployment_guide_lists_each_roles_receive_limit():
+    guide = (Path(__file__).resolve().parents[2] / "docs" / "deployment.md").read_text()
+    rows = {role.strip(): row for row in guide.splitlines() if row.startswith("| ") and "MiB" in row
+            for role in row.split("|")[1].split(",")}
+    for role, limit in RECEIVE_LIMITS.items():
+        assert f"| {limit >> 20} MiB |" in rows[role], f"docs/deployment.md: {role} takes in {limit >> 20} MiB"
 
 
 def test_zenoh_config_rejects_unknown_mode():

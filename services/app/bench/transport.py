@@ -1,11 +1,12 @@
 """``recompose bench transport``: frame latency and throughput, RPC round trip and pool scaling.
 
 Setting (issue 2): an embedded router in this process; a publisher process and a subscriber
-process exchanging 640x480 RGB-D frames (colour, depth, instance mask) — latency is measured
-from the header stamp, taken just before encoding, to the end of decoding in the subscriber —
-paced at 30 Hz from shared memory (``frame_*``, the services' default), then as copies with
-shared memory off (``frame_copied_*``), then unpaced (flood), then two robots' streams at 30 Hz
-at once through the one router (``two_robots_*``). RPC figures use probe workers started by the
+process exchanging 640x480 RGB-D frames as capture publishes them (colour and depth; 1.5 MB) —
+latency is measured from the header stamp, taken just before encoding, to the end of decoding in
+the subscriber — paced at 30 Hz from shared memory (``frame_*``, the services' default), then
+the oracle preset's frames, which also carry the simulator's instance mask (2.8 MB,
+``frame_masked_*``), then as copies with shared memory off (``frame_copied_*``), then unpaced
+(flood), then two robots' streams at 30 Hz at once through the one router (``two_robots_*``). RPC figures use probe workers started by the
 launcher with OMP_NUM_THREADS=1: round-trip time of an empty probe, the throughput of two workers
 over one on a fixed single-threaded CPU task of >= 50 ms per request, and of two robots' callers
 sharing the two workers.
@@ -43,14 +44,18 @@ class ProbeWorker(Service):
     per_robot = False
 
 
-def _frame(rng: np.random.Generator) -> RGBDFrame:
+def _frame(rng: np.random.Generator, masked: bool = False) -> RGBDFrame:
+    """A 640x480 frame as capture publishes it; ``masked``: with the instance mask and labels
+    that capture adds from the simulator in the oracle preset only."""
     height, width = 480, 640
-    return RGBDFrame(
+    frame = RGBDFrame(
         K=np.array([[615.0, 0, 320], [0, 615.0, 240], [0, 0, 1]]), width=width, height=height,
         color=rng.integers(0, 255, (height, width, 3), dtype=np.uint8),
-        depth=rng.integers(300, 4500, (height, width), dtype=np.uint16),
-        instance_mask=rng.integers(0, 12, (height, width), dtype=np.int32),
-        labels=[InstanceLabel(label=i, category="chair", score=0.9) for i in range(1, 12)])
+        depth=rng.integers(300, 4500, (height, width), dtype=np.uint16))
+    if masked:
+        frame.instance_mask = rng.integers(0, 12, (height, width), dtype=np.int32)
+        frame.labels = [InstanceLabel(label=i, category="chair", score=0.9) for i in range(1, 12)]
+    return frame
 
 
 @dataclass
@@ -106,7 +111,8 @@ def _subscriber(endpoint: str, robot: str, expected: int, shared_memory_bytes: i
     session.close()
 
 
-def _publisher(endpoint: str, robot: str, count: int, rate_hz: float, shared_memory: bool, ready: mp.Event) -> None:
+def _publisher(endpoint: str, robot: str, count: int, rate_hz: float, shared_memory: bool, masked: bool,
+               ready: mp.Event) -> None:
     transport = TransportConfig(connect=[endpoint], shared_memory_bytes=TransportConfig.shared_memory_bytes
                                 if shared_memory else 0)
     session = open_session(transport)
@@ -114,7 +120,7 @@ def _publisher(endpoint: str, robot: str, count: int, rate_hz: float, shared_mem
     publisher = Publisher(session, keys.topic(robot, keys.RGBD), robot, SCAN, large=True, shared_memory=pool)
     ready.wait(20)
     time.sleep(0.5)  # let the subscription reach the router
-    frame = _frame(np.random.default_rng(0))
+    frame = _frame(np.random.default_rng(0), masked)
     start = time.perf_counter()
     for index in range(count):
         if rate_hz > 0:
@@ -126,10 +132,11 @@ def _publisher(endpoint: str, robot: str, count: int, rate_hz: float, shared_mem
         pool.close()
 
 
-def streams(endpoint: str, count: int, rate_hz: float, *, shared_memory: bool = True,
+def streams(endpoint: str, count: int, rate_hz: float, *, shared_memory: bool = True, masked: bool = False,
             robots: Sequence[str] = (ROBOT,)) -> dict[str, Stream]:
     """Each robot's frames, ``count`` at ``rate_hz`` (0: as fast as they go), from a publisher
-    process to a subscriber process through the router at ``endpoint``, all robots at once."""
+    process to a subscriber process through the router at ``endpoint``, all robots at once
+    (``masked``: the oracle preset's frames, see :func:`_frame`)."""
     context = mp.get_context("spawn")
     results = context.Queue()
     readies = [context.Event() for _ in robots]  # held here until the children have them
@@ -137,7 +144,7 @@ def streams(endpoint: str, count: int, rate_hz: float, *, shared_memory: bool = 
     for robot, ready in zip(robots, readies, strict=True):
         receiving = TransportConfig.shared_memory_bytes if shared_memory else 0
         processes += [context.Process(target=_subscriber, args=(endpoint, robot, count, receiving, results, ready)),
-                      context.Process(target=_publisher, args=(endpoint, robot, count, rate_hz, shared_memory, ready))]
+                      context.Process(target=_publisher, args=(endpoint, robot, count, rate_hz, shared_memory, masked, ready))]
     for process in processes:
         process.start()
     seen = {}
@@ -232,6 +239,7 @@ def run(quick: bool = False) -> dict[str, float]:
     router = EmbeddedRouter()
     try:
         shared = streams(router.endpoint, count, 30.0)[ROBOT]
+        masked = streams(router.endpoint, count, 30.0, masked=True)[ROBOT]
         copied = streams(router.endpoint, count, 30.0, shared_memory=False)[ROBOT]
         flood = streams(router.endpoint, count, 0.0)[ROBOT]
         two = streams(router.endpoint, count, 30.0, robots=("bench-a", "bench-b"))
@@ -240,6 +248,8 @@ def run(quick: bool = False) -> dict[str, float]:
     figures: dict[str, float] = {
         "frame_bytes": len(encode(_frame(np.random.default_rng(0)))),
         **_stream_figures("frame_", shared), "frames_shared_memory": shared.shared,
+        "frame_masked_bytes": len(encode(_frame(np.random.default_rng(0), masked=True))),
+        **_stream_figures("frame_masked_", masked),
         **_stream_figures("frame_copied_", copied),
         "frame_flood_fps": flood.fps, "frame_flood_latency_ms_p50": float(np.percentile(flood.latencies_ms, 50)),
     }
