@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import common.codec as codec
 import common.messages as m
 import common.rpc_messages as r
 from common.codec import REGISTRY, MessageError, decode, encode
@@ -149,8 +150,6 @@ def test_expected_type_is_enforced():
 
 
 def test_oversize_payload_rejected(monkeypatch):
-    import common.codec as codec
-
     monkeypatch.setattr(codec, "MAX_MESSAGE_BYTES", 100)
     with pytest.raises(MessageError, match="exceed the cap"):
         decode(encode(SAMPLES[0]))
@@ -440,3 +439,17 @@ def test_every_msgpack_width_of_a_scalar_reads_as_msgpack_reads_it(value):
         assert (back.header.seq, back.iteration) == (value, value)
         assert back.header.robot == "robot-with-a-name-past-31-characters" and back.header.scan == "s"
         assert (back.target.x, back.target.y, back.target.yaw) == (1.5, -2.0, 0.25)
+
+
+@pytest.mark.parametrize("width, height", [(1, 1), (64, 2), (640, 480)])
+def test_a_frame_is_written_as_msgpack_writes_it(width, height):
+    """The payload is the msgpack of one map, type first (bins of 8, 16 and 32-bit lengths here),
+    whatever size encode() gave its packer's buffer."""
+    rng = np.random.default_rng(width)
+    frame = m.RGBDFrame(width=width, height=height, color=rng.integers(0, 255, (height, width, 3), dtype=np.uint8),
+                        depth=rng.integers(0, 9000, (height, width), dtype=np.uint16))
+    payload = encode(frame.stamped("r", "s", 3))
+    raw = msgpack.unpackb(payload, raw=False)
+    assert list(raw)[:2] == ["type", "version"] and raw["depth"]["data"] == frame.depth.tobytes()
+    assert msgpack.packb(raw, use_bin_type=True) == payload  # msgpack's own bytes for that map
+    assert_same(decode(payload), frame)
