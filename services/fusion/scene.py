@@ -4,12 +4,16 @@
 occupancy evidence, the optional dense TSDF) and the per-view work (object cleaning and
 re-association, the robot's footprint, the layout), and turns its memory into the
 :class:`common.messages.SceneState` the planner consumes. A rejected frame raises
-:class:`services.fusion.intake.FrameRejected` before anything is changed. It is plain Python,
-testable without Zenoh; :mod:`services.fusion.service` wires it to the bus.
+:class:`services.fusion.intake.FrameRejected` before anything is changed. It remembers which
+frames it integrated in the current view and the last one (:func:`frame_identity`), so that a
+copy of one of them — capture sends a view's frames again when its answer or its view was lost —
+can be told from a new frame (:meth:`SceneFusion.holds`) and kept from counting twice. It is plain
+Python, testable without Zenoh; :mod:`services.fusion.service` wires it to the bus.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
@@ -76,6 +80,17 @@ class FusionConfig:
     """Masks from the segmentation expert for frames that carry none (the service)."""
 
 
+def frame_identity(frame: RGBDFrame) -> bytes:
+    """What tells ``frame`` from every other frame: a 16-byte digest of its depth image and its
+    odometry pose (``T_world_cam`` when it has no ``T_odom_cam``). A copy sent again has the
+    identity of the first (capture sends the frames as they were captured; a mask added since and
+    the map estimate, which a later correction changes, do not count)."""
+    pose = frame.T_world_cam if frame.T_odom_cam is None else frame.T_odom_cam
+    digest = hashlib.blake2b(np.ascontiguousarray(pose, dtype=np.float64).tobytes(), digest_size=16)
+    digest.update(np.ascontiguousarray(frame.depth).tobytes())
+    return digest.digest()
+
+
 class SceneFusion:
     """The memory of one robot's scan."""
 
@@ -92,16 +107,29 @@ class SceneFusion:
         dense; per view clean (object cleaning, merge, split), layout, state."""
         self.latest: SceneState | None = None
         """The state published after the last view, None before the first."""
+        self.view_frames: list[bytes] = []
+        """Identities (:func:`frame_identity`) of the frames integrated since the last finished view."""
+        self.last_view_frames: list[bytes] = []
+        """Identities of the frames integrated in the last finished view."""
 
     @property
     def iteration(self) -> int:
         """Iteration of the last finished view, -1 before the first."""
         return -1 if self.latest is None else self.latest.iteration
 
+    def holds(self, frame: RGBDFrame) -> bool:
+        """Whether a copy of ``frame`` was integrated in the current view or the last finished one:
+        what capture sends again is its last view, and frames of it that came the first time (some
+        did, or all, before their answer or the rest were lost) are in the memory already."""
+        identity = frame_identity(frame)
+        return identity in self.view_frames or identity in self.last_view_frames
+
     def integrate(self, frame: RGBDFrame) -> dict[int, int]:
-        """Fuse one frame; returns frame label -> object id. Raises FrameRejected, changing nothing."""
+        """Fuse one frame; returns frame label -> object id. Raises FrameRejected, changing nothing.
+        It does not look for copies: a caller that may get frames twice asks :meth:`holds` first."""
         started = time.perf_counter()
         check_frame(frame, self.config.intake)
+        identity = frame_identity(frame)
         registration = self.localiser.register(frame)
         localised = time.perf_counter()
         frame = replace(frame, T_world_cam=registration.T_map_cam)
@@ -118,6 +146,7 @@ class SceneFusion:
         self.stage_seconds.update(localise=localised - started, intake=intake - localised, objects=objects - intake,
                                   grid=grid - objects, dense=time.perf_counter() - grid)
         self.n_frames += 1
+        self.view_frames.append(identity)
         return labels_to_ids
 
     def finish_view(self, view: ViewDone) -> SceneState:
@@ -133,6 +162,7 @@ class SceneFusion:
         self.tracker.finalize_view(layout)
         cleaned = time.perf_counter()
         self.latest = self.scene_state(view.iteration, layout, pose)
+        self.last_view_frames, self.view_frames = self.view_frames, []
         self.stage_seconds.update(layout=laid_out - started, clean=cleaned - laid_out,
                                   state=time.perf_counter() - cleaned)
         return self.latest
@@ -183,7 +213,8 @@ class SceneFusion:
         return {"n_frames": self.n_frames, "tracker": self.tracker.to_state(), "localiser": self.localiser.to_state(),
                 "occupancy": self.occupancy.to_state(),
                 "dense": self.dense.to_state() if self.dense is not None else None,
-                "latest": encode(self.latest) if self.latest is not None else None}
+                "latest": encode(self.latest) if self.latest is not None else None,
+                "view_frames": list(self.view_frames), "last_view_frames": list(self.last_view_frames)}
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`to_state` tree (ValueError if it does not fit this config)."""
@@ -196,3 +227,6 @@ class SceneFusion:
         if self.dense is not None:
             self.dense.load_state(state["dense"])
         self.latest = decode(state["latest"], SceneState) if state["latest"] is not None else None
+        # a checkpoint written before frames were remembered has none: every copy counts as new
+        self.view_frames = [bytes(identity) for identity in state.get("view_frames", [])]
+        self.last_view_frames = [bytes(identity) for identity in state.get("last_view_frames", [])]

@@ -14,8 +14,10 @@ request costs the pool a few tens of milliseconds, which keeps fusion's rate abo
 
 from __future__ import annotations
 
+import threading
+import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
@@ -23,7 +25,7 @@ import cv2
 import numpy as np
 
 from common.messages import RGBDFrame
-from common.rpc import RpcFailure, WorkerPool
+from common.rpc import NoWorkers, RpcFailure, RpcTimeout, WorkerPool
 from common.rpc_messages import FrameMasks, SegmentFrame, SegmentReply, SegmentRequest
 
 
@@ -109,16 +111,32 @@ def erode_labels(mask: np.ndarray, radius_px: int) -> np.ndarray:
     return np.where(uniform, mask, 0).astype(np.int32)
 
 
-def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConfig) -> RGBDFrame:
-    """``frame`` with the pool's masks, waiting up to ``wait_for_workers_s`` for a worker when none
-    is alive; a frame that carries a mask comes back as it is. Raises :class:`common.rpc.RpcFailure`."""
+def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConfig,
+              made_again: Callable[[], None] = lambda: None) -> RGBDFrame:
+    """``frame`` with the pool's masks; a frame that carries a mask comes back as it is.
+
+    With no worker alive the frame waits up to ``wait_for_workers_s`` for one to come up — also
+    when the workers drop out in the middle of the call (a restarted router ends every query and
+    liveliness token at once: the call fails with no worker left alive): the call is made again
+    once one is back (``made_again()`` is called each time), so a frame is integrated without
+    objects only when no worker came within the wait. A call that failed while a worker stays
+    alive is not made again. Raises :class:`common.rpc.RpcFailure`."""
     if frame.instance_mask is not None:
         return frame
-    if not pool.workers():
-        pool.wait_for_workers(1, config.wait_for_workers_s)
     request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
-    reply = pool.call("segment", request, SegmentReply)
-    return with_masks(frame, reply.results[0], config)
+    deadline = time.monotonic() + config.wait_for_workers_s
+    while True:
+        if not pool.workers():
+            pool.wait_for_workers(1, max(0.0, deadline - time.monotonic()))
+        try:
+            reply = pool.call("segment", request, SegmentReply)
+        except (NoWorkers, RpcTimeout) as exc:
+            dropped_out = isinstance(exc, NoWorkers) or not pool.workers()
+            if not dropped_out or time.monotonic() >= deadline:
+                raise
+            made_again()
+        else:
+            return with_masks(frame, reply.results[0], config)
 
 
 class SegmentingQueue:
@@ -130,15 +148,22 @@ class SegmentingQueue:
         self.pool, self.config = pool, config
         self._threads = ThreadPoolExecutor(config.in_flight, thread_name_prefix="segment")
         self._queue: deque[tuple[RGBDFrame, Future | None]] = deque()
+        self._lock = threading.Lock()
+        self.calls_made_again = 0
+        """Calls made again after their workers dropped out (see :func:`segmented`), all frames together."""
 
     def __len__(self) -> int:
         return len(self._queue)
 
     def _segment(self, frame: RGBDFrame) -> tuple[RGBDFrame, RpcFailure | None]:
         try:
-            return segmented(frame, self.pool, self.config), None
+            return segmented(frame, self.pool, self.config, self._made_again), None
         except RpcFailure as exc:
             return frame, exc
+
+    def _made_again(self) -> None:
+        with self._lock:  # the request threads count together
+            self.calls_made_again += 1
 
     def put(self, frame: RGBDFrame) -> None:
         """Queue a frame, asking for its masks when it has none (and there is a pool)."""

@@ -4,7 +4,9 @@ Per robot. It integrates every ``sensor/rgbd`` RGBDFrame as it comes (a frame th
 the memory is rejected with its reason, counted in ``rejected_frames`` and logged; frames the codec
 already refuses are the runtime's ``rejected``), after asking the ``segmentation`` expert for the
 masks of a frame that carries none (:mod:`services.fusion.segmentation`; a frame the expert cannot
-answer for is integrated without objects and counted in ``unsegmented_frames``). Up to
+answer for — no worker came within ``segmentation.wait_for_workers_s``; a call whose workers dropped
+out mid-call is made again once one is back, counted in ``segment_calls_made_again`` — is
+integrated without objects and counted in ``unsegmented_frames``). Up to
 ``segmentation.in_flight`` frames are segmented at once while earlier ones are integrated, always in
 the order they came, so the expert's latency overlaps fusion's own work. On ``sensor/view`` ViewDone k it runs the per-view
 work, checkpoints its memory to ``<checkpoint_dir>/<robot>/<scan>/fusion.ckpt`` and then
@@ -17,7 +19,10 @@ view that was in progress when it died is lost with its frames, and the planner,
 state, sends that view's goal again (capture sends the view's frames again). A ViewDone whose
 first frames never came (they went out before this process subscribed) is refused once the same
 way: fusion republishes its latest state instead of fusing a partial view. A ViewDone for a view already fused (a duplicate after a restart) republishes the latest
-state instead of fusing again. Frames and views come on separate subscriptions, so a ViewDone
+state instead of fusing again. A view's frames sent again bring copies of the frames of it that
+came the first time (before the refusal, or before the answers that were lost): a copy of a frame
+of the current or the last view is skipped (``duplicate_frames``), so no frame counts twice — an
+object seen in one frame is not reported as seen in two. Frames and views come on separate subscriptions, so a ViewDone
 may overtake the last frames of its view: it waits until a frame with its ``last_seq`` came, or
 ``view_wait_s`` passed.
 
@@ -151,23 +156,30 @@ class FusionService(Service):
             elif sent:
                 self.counters["segmented_frames"] += 1
             self.integrate(frame)
+        if self.frames.calls_made_again:
+            self.counters["segment_calls_made_again"] = self.frames.calls_made_again
 
     def integrate(self, frame: RGBDFrame) -> None:
-        """Integrate one frame, then finish a view that was waiting for it."""
+        """Integrate one frame — unless a copy of it is in the memory already (see
+        :meth:`SceneFusion.holds`) — then finish a view that was waiting for it."""
         if frame.header.seq < self._last_frame_seq:  # capture restarted: its sequence numbers begin again
             event(self.log, logging.INFO, "frame sequence went back (a restarted capture)", seq=frame.header.seq,
                   latest=self._last_frame_seq)
         self._last_frame_seq = frame.header.seq  # frames come in order: the latest is the view's furthest
         if self._first_frame_seq is None or frame.header.seq < self._first_frame_seq:
             self._first_frame_seq = frame.header.seq
-        try:
-            self.fusion.integrate(frame)
-        except FrameRejected as exc:
-            self.counters["rejected_frames"] += 1
-            event(self.log, logging.WARNING, "rejected frame", seq=frame.header.seq, reason=str(exc))
+        if self.fusion.holds(frame):  # a copy sent again of a frame that came the first time
+            self.counters["duplicate_frames"] += 1
+            event(self.log, logging.INFO, "frame integrated already (sent again): skipped", seq=frame.header.seq)
         else:
-            self.counters["frames"] += 1
-            self._frames_in_view += 1
+            try:
+                self.fusion.integrate(frame)
+            except FrameRejected as exc:
+                self.counters["rejected_frames"] += 1
+                event(self.log, logging.WARNING, "rejected frame", seq=frame.header.seq, reason=str(exc))
+            else:
+                self.counters["frames"] += 1
+                self._frames_in_view += 1
         if self._pending is not None and self._last_frame_seq >= self._pending[0].last_seq:
             self.finish_or_refuse(self._pending[0])
         elif self._pending is not None:  # frames are still coming: the wait runs from the latest

@@ -5,8 +5,9 @@ unanswered; past Zenoh's lease its sessions and liveliness tokens drop, and what
 it meanwhile is lost): fusion in the middle of a view, the perception worker as the planner's
 expert calls reach it. The router is closed
 and opened again on its endpoint (every message published meanwhile is lost, every client
-reconnects by itself) after a goal, in the middle of a view, and at the scan's end (its last
-recomposition, with the ScanDone right behind it). Each scan must end normally with its objects
+reconnects by itself) after a goal, in the middle of a view, and at the scan's end (as its last
+view ends: that view's segmentation calls lose their worker, the last recomposition and the
+ScanDone may be lost). Each scan must end normally with its objects
 within the undisturbed spread.
 """
 
@@ -37,10 +38,12 @@ PAUSES = {
 ROUTER = {
     "after-goal": (on("goal", FAULT_AT_VIEW), "the goal's answers lost: the planner resends the unanswered goal, "
                                               "capture resends the view"),
-    "mid-view": (mid_view(FAULT_AT_VIEW), "the view's frames lost: fusion refuses the view once, the planner "
-                                          "resends its goal, capture resends the frames"),
-    "scan-end": (on("recomposition", LAST_VIEW), "the ScanDone lost: the recorder and the runner ask the planner "
-                                                 "for the scan's end"),
+    "mid-view": (mid_view(FAULT_AT_VIEW), "the view's frames lost: the planner resends its goal (or fusion "
+                                          "refuses the view once), capture resends the frames; fusion skips "
+                                          "the copies of those that came"),
+    "scan-end": (on("view", LAST_VIEW), "down as the last view ends: a segmentation call that lost its worker "
+                                        "waits for it and is made again; a lost ScanDone is asked for by the "
+                                        "recorder and the runner"),
 }
 
 

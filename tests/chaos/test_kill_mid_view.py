@@ -17,8 +17,8 @@ RECOVERY = {
     "capture": "launcher restart; capture resumes from its checkpoint, the planner resends the unanswered goal "
                "and capture takes the view again in place",
     "recorder": "launcher restart; the recorder keeps recompositions.jsonl and records the next MCAP segment",
-    "segmentation": "launcher restart; fusion's call retried on the restarted worker (or the frame integrated "
-                    "without objects, counted)",
+    "segmentation": "launcher restart; fusion's call, its worker gone, made again on the restarted worker once it "
+                    "is back (or, none back within wait_for_workers_s, the frame integrated without objects, counted)",
     "perception": "launcher restart; the planner's expert calls go to the restarted worker",
     "retrieval": "launcher restart; the planner's expert calls go to the restarted worker",
     "planner": "launcher restart; the planner resumes from fusion's latest state",

@@ -71,6 +71,7 @@ def test_restoring_a_checkpoint_gives_the_identical_state_and_continues_identica
     assert restored.iteration == views - 1 and restored.n_frames == original.n_frames
     assert pack_state("r1", "s1", restored.to_state()) == pack_state("r1", "s1", original.to_state())
     assert restored.bytes_held == original.bytes_held
+    assert all(restored.holds(message) for message in scan.messages(scan.views[views - 1]))  # copies still known
     for fusion in (original, restored):
         for message in scan.messages(scan.views[views])[:3]:
             fusion.integrate(message)

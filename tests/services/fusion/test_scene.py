@@ -14,6 +14,13 @@ from services.fusion.intake import FrameRejected
 from services.fusion.scene import FusionConfig, SceneFusion
 
 
+def _shifted(x_m: float) -> np.ndarray:
+    """A 4x4 transform moving ``x_m`` metres along x."""
+    shift = np.eye(4)
+    shift[0, 3] = x_m
+    return shift
+
+
 def _spoiled(message, change):
     bad = copy.deepcopy(message)
     change(bad)
@@ -75,3 +82,29 @@ def test_dense_mode_adds_the_tsdf_to_the_memory(room_scans):
         dense.integrate(message)
     assert dense.dense.active_blocks > 50
     assert dense.bytes_held - sparse.bytes_held == dense.dense.nbytes >= dense.dense.active_blocks * 16**3 * 20
+
+
+def test_a_copy_of_a_frame_of_the_current_or_the_last_view_is_held(room_scans):
+    """Capture sends its last view's frames again when their answer or the view was lost: a copy of
+    a frame fusion integrated in this view or the last one is held (the service skips it), also with
+    a mask added since or a corrected map pose; a new frame, or one two views back, is not."""
+    scan = room_scans(0)
+    fusion = SceneFusion()
+    first, second, later = scan.messages(scan.views[0]), scan.messages(scan.views[1]), scan.messages(scan.views[2])
+    for message in first:
+        fusion.integrate(message)
+    assert all(fusion.holds(copy.deepcopy(message)) for message in first)
+    assert not any(fusion.holds(message) for message in second)
+    fusion.finish_view(scan.view_done(0))
+    assert all(fusion.holds(message) for message in first)  # a resend of the view just fused
+    moved = _spoiled(first[0], lambda f: setattr(f, "T_odom_cam", f.T_world_cam @ _shifted(0.1)))
+    assert not fusion.holds(moved)  # another odometry pose: another frame
+    fusion.integrate(moved)
+    assert fusion.holds(_spoiled(moved, lambda f: setattr(f, "T_world_cam", f.T_world_cam @ _shifted(0.3))))  # map corrected
+    assert fusion.holds(_spoiled(first[1], lambda f: setattr(f, "instance_mask", None)))
+    assert not fusion.holds(_spoiled(first[1], lambda f: f.depth.__setitem__((0, 0), f.depth[0, 0] + 1)))
+    for message in second:
+        fusion.integrate(message)
+    fusion.finish_view(scan.view_done(1))
+    assert all(fusion.holds(message) for message in second) and fusion.holds(moved)
+    assert not any(fusion.holds(message) for message in first[1:] + later)

@@ -6,15 +6,17 @@ import time
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from bus_messages import receive  # tests/support, on sys.path via conftest
 
 from common import keys
 from common.config import DeploymentConfig, TransportConfig
 from common.messages import Health, InstanceLabel, RGBDFrame, SceneState
-from common.rpc_messages import FrameMasks
+from common.rpc import NoWorkers, RpcTimeout
+from common.rpc_messages import FrameMasks, SegmentReply
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
-from services.fusion.segmentation import FusionSegmentationConfig, request_frame, with_masks
+from services.fusion.segmentation import FusionSegmentationConfig, request_frame, segmented, with_masks
 
 
 def _frame(width: int = 640, height: int = 480) -> RGBDFrame:
@@ -113,3 +115,59 @@ def test_without_an_expert_frames_still_build_the_grid(room_scans, tmp_path):
         assert health.counters["unsegmented_frames"] == sent and health.counters["frames"] == sent
         assert not state.objects and (state.grid.cells > 0).sum() > 100
         session.close()
+
+
+class _FailingPool:
+    """A segmentation pool whose first calls fail with ``failures`` (one per call), each leaving
+    the pool with ``alive_after`` live workers, then answer with one chair; waiting for a worker
+    brings one back at once."""
+
+    def __init__(self, failures: list[Exception], alive_after: bool = False):
+        self.failures, self.alive_after = list(failures), alive_after
+        self.calls, self.waits, self.alive = 0, 0, True
+
+    def workers(self) -> list[str]:
+        return ["w0"] if self.alive else []
+
+    def wait_for_workers(self, count: int, timeout_s: float) -> bool:
+        self.waits += 1
+        self.alive = True
+        return True
+
+    def call(self, method: str, request, reply_type):
+        self.calls += 1
+        if self.failures:
+            self.alive = self.alive_after
+            raise self.failures.pop(0)
+        small = np.zeros((120, 160), np.int32)
+        small[30:60, 40:80] = 1
+        return SegmentReply(results=[FrameMasks(instance_mask=small,
+                                                instances=[InstanceLabel(label=1, category="chair", score=0.9)])])
+
+
+@pytest.mark.parametrize("failure", [NoWorkers("no live segmentation worker"),
+                                     RpcTimeout("segmentation.segment failed after 2 attempt(s): w0 gave no reply")])
+def test_a_frame_whose_workers_drop_out_mid_call_is_segmented_once_one_is_back(failure):
+    """A restarted router ends every query and liveliness token at once: the call fails with no
+    worker left alive, and is made again once one is back instead of the frame going in without objects."""
+    pool, made_again = _FailingPool([failure, failure]), []
+    masked = segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=5.0, edge_erosion_px=0),
+                       lambda: made_again.append(1))
+    assert pool.calls == 3 and pool.waits == 2 and len(made_again) == 2
+    assert np.count_nonzero(masked.instance_mask == 1) == 120 * 160 and masked.labels[0].category == "chair"
+
+
+def test_a_call_that_failed_while_its_worker_stays_alive_is_not_made_again():
+    pool = _FailingPool([RpcTimeout("segmentation.segment: w0 unanswered")], alive_after=True)
+    with pytest.raises(RpcTimeout):
+        segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=5.0))
+    assert pool.calls == 1
+
+
+def test_a_frame_gives_up_on_workers_that_stay_away_after_its_wait():
+    pool = _FailingPool([NoWorkers("no live segmentation worker")] * 10**4)
+    pool.wait_for_workers = lambda count, timeout_s: time.sleep(timeout_s) or False
+    started = time.monotonic()
+    with pytest.raises(NoWorkers):
+        segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=0.2))
+    assert time.monotonic() - started < 1.0 and pool.calls <= 3

@@ -124,8 +124,14 @@ def test_sigterm_checkpoints_the_frames_that_came_since_the_last_view(room_scans
 def test_a_view_whose_first_frames_never_came_is_refused_once_and_fused_when_sent_again(room_scans, tmp_path):
     """As a fusion restarted mid-view sees it: the view's last frames and its ViewDone, not its first
     frames. It republishes its latest state (the planner sends the goal again) instead of fusing a
-    partial view; the view sent again in full is fused."""
+    partial view; the view sent again in full is fused, the copies of the frames that came the first
+    time skipped: the state is that of each frame fused once."""
     scan = room_scans(0)
+    reference = SceneFusion(FusionConfig(localisation=LocalisationConfig(enabled=False)))
+    for iteration in (0, 1):
+        for message in scan.messages(scan.views[iteration]):
+            reference.integrate(message)
+        expected = reference.finish_view(scan.view_done(iteration))
     with _fusion_on_bus(tmp_path, restart=False) as (stack, session, bus, frames, views):
 
         def send_view(iteration: int, skip_first: int = 0) -> None:
@@ -144,6 +150,9 @@ def test_a_view_whose_first_frames_never_came_is_refused_once_and_fused_when_sen
         send_view(1)  # capture sends the view's frames again
         fused = receive(bus, "state", SceneState, lambda s: True)
         assert fused.iteration == 1 and fused.objects
+        health = receive(bus, "health", Health, lambda h: h.counters.get("views", 0) == 2)
+        assert health.counters["duplicate_frames"] == 8 and health.counters["frames"] == 16
+        assert _body(fused) == _body(expected)  # no frame counted twice (an object of one frame is not one of two)
         bus.close()
 
 
@@ -184,7 +193,8 @@ def test_a_view_waits_for_its_last_frame_when_a_restarted_capture_numbers_frames
     from services.fusion.service import FusionService
 
     finished = []
-    fusion = SimpleNamespace(config=FusionConfig(), fusion=SimpleNamespace(integrate=lambda frame: None),
+    fusion = SimpleNamespace(config=FusionConfig(), fusion=SimpleNamespace(integrate=lambda frame: None,
+                                                                           holds=lambda frame: False),
                              counters=Counter(), log=logging.getLogger("test"), _frames_in_view=0,
                              _last_frame_seq=-1, _first_frame_seq=None, _pending=None)
     fusion.finish_or_refuse = lambda view: finished.append(view.iteration)
@@ -198,3 +208,37 @@ def test_a_view_waits_for_its_last_frame_when_a_restarted_capture_numbers_frames
     assert finished == []  # seq 1 is still to come
     FusionService.integrate(fusion, frame(1))
     assert finished == [2]
+
+
+def test_a_frame_sent_again_is_skipped_and_still_finishes_the_view_waiting_for_it():
+    """The planner resent a goal whose answers were lost; capture sends the view's frames again, one
+    of which (seq 4, now 7) fusion has: its copy is not integrated again, and the view sent again
+    (seqs 6-7) is finished on it."""
+    import logging
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from common.messages import RGBDFrame, ViewDone
+    from services.fusion.service import FusionService
+
+    finished, integrated, held = [], [], set()
+
+    def integrate(frame):
+        integrated.append(frame.header.seq)
+        held.add(int(frame.depth[0, 0]))  # what the frame shows stands for its identity
+
+    fusion = SimpleNamespace(config=FusionConfig(), counters=Counter(), log=logging.getLogger("test"),
+                             fusion=SimpleNamespace(integrate=integrate, holds=lambda frame: int(frame.depth[0, 0]) in held),
+                             _frames_in_view=0, _last_frame_seq=-1, _first_frame_seq=None, _pending=None)
+    fusion.finish_or_refuse = lambda view: finished.append(view.iteration)
+
+    def frame(seq, captured):
+        return RGBDFrame(depth=np.full((2, 2), captured, np.uint16)).stamped("r1", "s1", seq)
+
+    FusionService.integrate(fusion, frame(4, captured=4))  # the view's first frame, before the router went
+    fusion._pending = (ViewDone(iteration=2, first_seq=6, last_seq=7), 1e18)
+    FusionService.integrate(fusion, frame(6, captured=3))  # sent again: the frame lost the first time
+    assert finished == []
+    FusionService.integrate(fusion, frame(7, captured=4))  # sent again: a copy of seq 4
+    assert integrated == [4, 6] and finished == [2]
+    assert fusion.counters["duplicate_frames"] == 1 and fusion.counters["frames"] == 2 and fusion._frames_in_view == 2
