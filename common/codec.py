@@ -137,16 +137,25 @@ def _unit_quaternion(values: np.ndarray) -> str | None:
 
 
 def _rigid_transform(values: np.ndarray) -> str | None:
-    """A (4, 4) pose: last row (0, 0, 0, 1), orthonormal rotation, translation within the world."""
-    if not np.array_equal(values[3], (0.0, 0.0, 0.0, 1.0)):
-        return f"last row must be (0, 0, 0, 1), got {values[3].tolist()}"
-    rotation = values[:3, :3]
-    if not np.abs(rotation).max() <= 1.0 + QUATERNION_NORM_TOLERANCE:
-        return f"rotation entries must lie within ±1, got {rotation.tolist()}"
-    error = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
-    if not error <= QUATERNION_NORM_TOLERANCE or not np.linalg.det(rotation) > 0:
+    """A (4, 4) pose: last row (0, 0, 0, 1), orthonormal rotation, translation within the world.
+
+    In plain floats: a dozen numpy calls on a 4x4 cost more than the rest of a frame's decoding."""
+    rows = values.tolist()
+    if rows[3] != [0.0, 0.0, 0.0, 1.0]:
+        return f"last row must be (0, 0, 0, 1), got {rows[3]}"
+    rotation = [row[:3] for row in rows[:3]]
+    if not all(abs(entry) <= 1.0 + QUATERNION_NORM_TOLERANCE for row in rotation for entry in row):
+        return f"rotation entries must lie within ±1, got {rotation}"
+    columns = list(zip(*rotation))
+    error = max(abs(sum(a * b for a, b in zip(columns[i], columns[j])) - (i == j)) for i in range(3) for j in range(3))
+    (a, b, c), (d, e, f), (g, h, k) = rotation
+    determinant = a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
+    if not error <= QUATERNION_NORM_TOLERANCE or not determinant > 0:
         return f"rotation must be orthonormal and proper within {QUATERNION_NORM_TOLERANCE:g}, off by {error:.3g}"
-    return _within_world(values[:3, 3])
+    translation = [row[3] for row in rows[:3]]
+    if not all(-WORLD_BOUND_M <= t <= WORLD_BOUND_M for t in translation):
+        return f"values must lie within ±{WORLD_BOUND_M:g} m, got [{min(translation)}, {max(translation)}]"
+    return None
 
 
 @dataclass(frozen=True)
@@ -500,8 +509,14 @@ class _Reader:
         return self.scalar(path)
 
 
+@functools.cache
+def _wire_dtype(dtype: str) -> np.dtype:
+    """The little-endian dtype an array of ``dtype`` travels as."""
+    return np.dtype(dtype).newbyteorder("<")
+
+
 def _check_array(raw: dict, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
-    expected = np.dtype(spec.dtype).newbyteorder("<")
+    expected = _wire_dtype(spec.dtype)
     if raw["dtype"] != expected.str and not (expected.itemsize == 1 and raw["dtype"] == expected.name):
         _fail(path, f"expected dtype {expected.str}, got {_describe(raw['dtype'])}")
     shape = raw["shape"]

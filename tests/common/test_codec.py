@@ -367,6 +367,7 @@ def _tilted(quaternion):
     (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.diag([0.5, 1, 1, 1]).tobytes()), "orthonormal"),
     (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.diag([2.0, 1, 1, 1]).tobytes()), "within ±1"),
     (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.eye(4)[::-1].copy().tobytes()), "last row"),
+    (SAMPLES[1], lambda d: d["T_world_cam"].update(data=np.diag([-1.0, 1, 1, 1]).tobytes()), "orthonormal and proper"),
     (SAMPLES[1], lambda d: d.update(T_world_cam=_array(FAR_POSE)), "T_world_cam: values must lie within ±10000 m"),
     (RECOMPOSITION, lambda d: d["objects"][0].update(translation=_array([1e5, 0, 0])), "translation: values must lie"),
     (RECOMPOSITION, lambda d: d["objects"][0]["obb"].update(center=_array([0, 0, -1e9])), "obb.center: values must lie"),
@@ -390,6 +391,13 @@ def _tilted(quaternion):
 ], ids=lambda value: value if isinstance(value, str) else None)
 def test_loose_values_rejected(sample, mutate, needle):
     assert needle in _rejected(sample, mutate)
+
+
+def test_a_rotated_pose_within_the_tolerance_is_accepted():
+    turn = np.array([[1.0, 0, 0, 2.5], [0, 0, -1, -3.0], [0, 1, 0, 1.25], [0, 0, 0, 1]])
+    turn[:3, :3] *= 1 + 0.4 * codec.QUATERNION_NORM_TOLERANCE  # a pose written in float32 is off by far less
+    frame = dataclasses.replace(SAMPLES[1], T_world_cam=turn)
+    np.testing.assert_array_equal(decode(encode(frame)).T_world_cam, turn)
 
 
 def test_values_at_the_bounds_accepted():
