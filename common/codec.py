@@ -255,6 +255,12 @@ def _encode_array(value: Any, spec: ArraySpec | None) -> dict:
     return {"dtype": little.str, "shape": list(array.shape), "data": data}
 
 
+@functools.cache
+def _encoded_fields(cls: type) -> tuple[tuple[str, Any], ...]:
+    """Name and metadata of each field of dataclass ``cls``."""
+    return tuple((f.name, f.metadata) for f in dataclasses.fields(cls))
+
+
 def _encode_value(value: Any, meta: Any = None) -> Any:
     spec = meta.get("array") if meta else None
     if value is None:
@@ -262,8 +268,7 @@ def _encode_value(value: Any, meta: Any = None) -> Any:
     if spec is not None or isinstance(value, np.ndarray):
         return _encode_array(value, spec)
     if dataclasses.is_dataclass(value):
-        return {f.name: _encode_value(getattr(value, f.name), f.metadata)
-                for f in dataclasses.fields(value)}
+        return {name: _encode_value(getattr(value, name), meta) for name, meta in _encoded_fields(type(value))}
     if isinstance(value, (list, tuple)):
         return [_encode_value(v) for v in value]
     if isinstance(value, dict):
@@ -275,12 +280,12 @@ def _encode_value(value: Any, meta: Any = None) -> Any:
 
 def encode(msg: Message) -> bytes:
     """Serialise a message to its msgpack wire form (arrays cast to their declared dtypes)."""
-    fields = [f for f in dataclasses.fields(msg) if f.name != "header"]
-    body = {f.name: _encode_value(getattr(msg, f.name), f.metadata) for f in fields}
-    head = dataclasses.asdict(msg.header)
+    fields = [(name, meta) for name, meta in _encoded_fields(type(msg)) if name != "header"]  # its own keys
+    body = {name: _encode_value(getattr(msg, name), meta) for name, meta in fields}
+    head = {name: getattr(msg.header, name) for name, _ in _encoded_fields(Header)}
     # Sized up front for the message's own arrays (a frame's megabytes), so the packer does not
     # copy them again each time its buffer grows; nested arrays still grow it.
-    arrays = sum(len(body[f.name]["data"]) for f in fields if "array" in f.metadata and body[f.name] is not None)
+    arrays = sum(len(body[name]["data"]) for name, meta in fields if "array" in meta and body[name] is not None)
     packer = msgpack.Packer(use_bin_type=True, buf_size=arrays + _ENCODE_SLACK_BYTES)
     return packer.pack({"type": type(msg).__name__, "version": type(msg).VERSION, **head, **body})
 
