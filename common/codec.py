@@ -279,19 +279,43 @@ def _encode_value(value: Any, meta: Any = None) -> Any:
 
 
 def encode(msg: Message) -> bytes:
-    """Serialise a message to its msgpack wire form (arrays cast to their declared dtypes)."""
+    """Serialise a message to its msgpack wire form (arrays cast to their declared dtypes).
+
+    msgpack copies a bin twice (into its buffer, then into the bytes it returns), so a message's
+    own arrays (a frame's megabytes) are written beside it: the other entries are packed as one
+    map, and the payload is that map's entries, then each array's map, joined in one copy."""
     fields = [(name, meta) for name, meta in _encoded_fields(type(msg)) if name != "header"]  # its own keys
-    body = {name: _encode_value(getattr(msg, name), meta) for name, meta in fields}
-    head = {name: getattr(msg.header, name) for name, _ in _encoded_fields(Header)}
-    # Sized up front for the message's own arrays (a frame's megabytes), so the packer does not
-    # copy them again each time its buffer grows; nested arrays still grow it.
-    arrays = sum(len(body[name]["data"]) for name, meta in fields if "array" in meta and body[name] is not None)
-    packer = msgpack.Packer(use_bin_type=True, buf_size=arrays + _ENCODE_SLACK_BYTES)
-    return packer.pack({"type": type(msg).__name__, "version": type(msg).VERSION, **head, **body})
+    arrays = {name: _encode_array(getattr(msg, name), meta["array"]) for name, meta in fields
+              if "array" in meta and getattr(msg, name) is not None}
+    entries = {"type": type(msg).__name__, "version": type(msg).VERSION,
+               **{name: getattr(msg.header, name) for name, _ in _encoded_fields(Header)},
+               **{name: _encode_value(getattr(msg, name), meta) for name, meta in fields if name not in arrays}}
+    packed = msgpack.packb(entries, use_bin_type=True)
+    if not arrays:
+        return packed
+    pieces = [_map_header(len(entries) + len(arrays)), memoryview(packed)[_MAP_HEADER_BYTES[packed[0]]:]]
+    for name, array in arrays.items():  # as _encode_array makes it: dtype, shape, data
+        pieces += [msgpack.packb(name), _map_header(3), msgpack.packb("dtype"), msgpack.packb(array["dtype"]),
+                   msgpack.packb("shape"), msgpack.packb(array["shape"]), msgpack.packb("data"),
+                   _bin_header(len(array["data"])), array["data"]]
+    return b"".join(pieces)
 
 
-_ENCODE_SLACK_BYTES = 64 * 1024
-"""The packer's buffer beyond a message's own arrays (everything else of a frame is far less)."""
+_MAP_HEADER_BYTES = {**{byte: 1 for byte in range(0x80, 0x90)}, 0xde: 3, 0xdf: 5}
+"""Size of a msgpack map header by its first byte."""
+
+
+def _map_header(entries: int) -> bytes:
+    return msgpack.Packer().pack_map_header(entries)
+
+
+def _bin_header(length: int) -> bytes:
+    """A msgpack bin's header, as msgpack writes it (bin 8, 16 or 32)."""
+    if length < 1 << 8:
+        return bytes((0xC4, length))
+    if length < 1 << 16:
+        return b"\xc5" + length.to_bytes(2, "big")
+    return b"\xc6" + length.to_bytes(4, "big")
 
 
 # ---------------------------------------------------------------- decoding
@@ -720,8 +744,6 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = N
         raise MessageError(f"undecodable payload: {type(exc).__name__}: {exc}") from exc
 
 
-_MAP_HEADER_BYTES = {**{byte: 1 for byte in range(0x80, 0x90)}, 0xde: 3, 0xdf: 5}
-"""Size of a msgpack map header by its first byte."""
 
 
 def _leading_type_name(payload: memoryview) -> str | None:

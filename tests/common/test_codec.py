@@ -449,10 +449,16 @@ def test_every_msgpack_width_of_a_scalar_reads_as_msgpack_reads_it(value):
         assert (back.target.x, back.target.y, back.target.yaw) == (1.5, -2.0, 0.25)
 
 
+@pytest.mark.parametrize("length", [0, 1, 255, 256, 65535, 65536, 1536000])
+def test_a_bins_header_is_the_one_msgpack_writes(length):
+    header = codec._bin_header(length)
+    assert msgpack.packb(bytes(length)) == header + bytes(length)
+
+
 @pytest.mark.parametrize("width, height", [(1, 1), (64, 2), (640, 480)])
 def test_a_frame_is_written_as_msgpack_writes_it(width, height):
-    """The payload is the msgpack of one map, type first (bins of 8, 16 and 32-bit lengths here),
-    whatever size encode() gave its packer's buffer."""
+    """encode() writes a message's own arrays beside msgpack's packing of the rest (bins of 8, 16
+    and 32-bit lengths here): the payload is still the msgpack of one map, type first."""
     rng = np.random.default_rng(width)
     frame = m.RGBDFrame(width=width, height=height, color=rng.integers(0, 255, (height, width, 3), dtype=np.uint8),
                         depth=rng.integers(0, 9000, (height, width), dtype=np.uint16))
