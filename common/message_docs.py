@@ -60,7 +60,9 @@ TOPIC_TRAFFIC = (
             "with it. Control (as `sensor/view`)."),
     Traffic(keys.RECOMPOSITION, messages.Recomposition, ("planner",), ("capture", "monitor"),
             "After scene state k. Control (as `sensor/view`), although large: it must precede the "
-            "`scan/done` that follows it. Capture turns it into RViz markers on a ROS 2 robot."),
+            "`scan/done` that follows it. Capture turns it into RViz markers on a ROS 2 robot. Also a queryable: a "
+            "`get` on this key is answered with the latest Recomposition (or an RpcError `unavailable` before the "
+            "first); the recorder asks it when a ScanDone came before the scan's final Recomposition."),
     Traffic(keys.INTEREST, messages.Interest, ("planner",), (),
             "After scene state k, for viewers and the recording. Control (as `sensor/view`)."),
     Traffic(keys.SCAN_DONE, messages.ScanDone, ("planner",), ("monitor",),

@@ -32,7 +32,8 @@ RECOVERY_COUNTERS = ("views_retaken", "goals_resent", "states_recovered", "views
                      "views_refused_incomplete", "restored_announced", "scan_end_queried", "rejected",
                      "expired", "expert_failures", "checkpoint_fallbacks", "checkpoint_failures",
                      "write_failures", "writes_recovered", "unsegmented_frames", "steps_held",
-                     "freezes_announced", "duplicate_frames", "segment_calls_made_again")
+                     "freezes_announced", "duplicate_frames", "segment_calls_made_again",
+                     "final_recomposition_queried", "final_recomposition_missing")
 """The Health counters that say a service retried, recovered or refused something (report.json's
 ``recovered``)."""
 

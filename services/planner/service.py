@@ -12,7 +12,9 @@ publishes a state older than that view (a restarted fusion announces the state i
 every ``heartbeat_period_s`` from a thread of its own (capture stops a moving base when it falls
 silent), and an operator's ``recompose scan stop`` ends the scan (ScanDone). Once sent, the
 ScanDone is also served on its own key (a queryable on ``scan/done``), so the recorder and the
-runner, which query it while they wait, cannot miss the scan's end. The algorithms live
+runner, which query it while they wait, cannot miss the scan's end; so is the latest
+Recomposition (a queryable on ``recomposition``), which the recorder asks for when the scan's
+final one did not reach it before the ScanDone. The algorithms live
 in :mod:`services.planner.loop` and the modules it uses.
 """
 from __future__ import annotations
@@ -30,7 +32,7 @@ from common.catalog import Catalog
 from common.codec import MessageError, decode
 from common.config import service_config
 from common.logs import event
-from common.messages import NavGoal, NavStatus, OperatorCommand, ScanDone, SceneState
+from common.messages import NavGoal, NavStatus, OperatorCommand, Recomposition, ScanDone, SceneState
 from common.runtime import Service
 from common.transport import alive_now
 from services.planner.loop import LoopStep, ScanLoop, ScanLoopConfig, describe
@@ -107,6 +109,10 @@ class PlannerService(Service):
         self.loop = ScanLoop(self.config, self.perception, self.retrieval, samples)
         self.goals = self.publisher(keys.NAV_GOAL)
         self.recompositions = self.publisher(keys.RECOMPOSITION, large=True)
+        self.recomposition_sent: Recomposition | None = None
+        """The latest Recomposition published, also served on its topic: a recorder that missed the
+        scan's final one (a router restart) asks for it before it writes the scan's outputs."""
+        self.serve_latest(keys.RECOMPOSITION, lambda: self.recomposition_sent)
         self.interests = self.publisher(keys.INTEREST, large=True)
         self.scan_done = self.publisher(keys.SCAN_DONE)
         self.done_sent: ScanDone | None = None
@@ -294,6 +300,7 @@ class PlannerService(Service):
 
     def publish(self, step: LoopStep) -> None:
         self.recompositions.put(step.recomposition)
+        self.recomposition_sent = step.recomposition
         self.interests.put(step.interest)
         if step.goal is not None:
             self.send_goal(step.goal)

@@ -16,7 +16,12 @@ accuracy-versus-views curves. On ScanDone it closes the MCAP and writes ``scene.
 ``topdown.png`` and, last, ``recomposition.json`` into ``out_dir`` (each atomically: a file that
 exists is complete), then records nothing more. The ScanDone message may be lost (a router
 restart, a reconnect), so the recorder also asks the planner for it every
-``scan_end_query_period_s`` until it has it, and handles an answer like the message. A recorder restarted mid-scan keeps the lines of
+``scan_end_query_period_s`` until it has it, and handles an answer like the message. So may the
+scan's final Recomposition, published just before: on a ScanDone whose final iteration
+(``iterations - 1``) it holds no recomposition of, the recorder asks the planner for its latest one
+(every ``scan_end_query_timeout_s``, for ``final_recomposition_wait_s`` at most), records it as the
+published message would have been, and only then writes the outputs — with the latest it holds
+when none came. A recorder restarted mid-scan keeps the lines of
 this scan already in ``recompositions.jsonl`` and the segments already written, and records the next.
 """
 
@@ -74,7 +79,12 @@ class RecorderConfig:
     """While the scan runs, the planner is asked for the scan's end this often, seconds: a ScanDone
     lost on the way (a router restart, a reconnect) ends the recording all the same."""
     scan_end_query_timeout_s: float = 2.0
-    """How long one such query waits for the planner's answer, seconds (it does not block the loop)."""
+    """How long one such query waits for the planner's answer, seconds (it does not block the loop);
+    also how often the scan's final recomposition is asked for (see final_recomposition_wait_s)."""
+    final_recomposition_wait_s: float = 10.0
+    """On a ScanDone that came before the recomposition of the scan's final iteration (that message
+    lost: a router restart), how long the planner is asked for it before the outputs are written
+    with the latest recomposition held, seconds."""
     foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
     """The Foxglove channels written beside the raw ones (docs/recordings.md)."""
 
@@ -158,12 +168,20 @@ class RecorderService(Service):
         self.recomposition: Recomposition | None = None
         self.goals: list[NavGoal] = []
         self.views: list[ViewDone] = []
+        self.done: ScanDone | None = None
+        """The scan's end once it came (its outputs wait for the final recomposition, see :meth:`on_done`)."""
+        self.final_deadline: float | None = None
+        """While the outputs wait for the final recomposition: until when (time.monotonic())."""
+        self._final_asked = 0.0
+        """When the planner was last asked for its latest recomposition (time.monotonic())."""
         self.finished = False
+        """The outputs are written: nothing more is recorded."""
         self.handlers = {Recomposition: self.on_recomposition, SceneState: self.on_state, NavGoal: self.goals.append,
                          ViewDone: self.views.append, ScanDone: self.on_done}
         self.subscribe_raw(keys.topic(self.robot, "**"), self.on_raw, capacity=256)
         self.every(self.config.flush_period_s, self.write_out)
         self.every(self.config.scan_end_query_period_s, self.ask_for_scan_end)
+        self.every(0.25, self.wait_for_final_recomposition)  # it asks on its own schedule: see there
         event(self.log, logging.INFO, "recording", path=str(self.recording.path))
 
     def restore_iterations(self) -> list[dict[str, Any]]:
@@ -222,15 +240,59 @@ class RecorderService(Service):
     def ask_for_scan_end(self) -> None:
         """Ask the planner for the scan's end (it serves its ScanDone once sent); an answer is
         recorded and handled as the published message would be, and is counted."""
-        if not self.finished:
+        if self.done is None:
             self.ask_raw(keys.SCAN_DONE, self.on_scan_end_answer, timeout_s=self.config.scan_end_query_timeout_s)
 
     def on_scan_end_answer(self, key: str, payload: bytes) -> None:
-        finished_before = self.finished
+        if self.done is not None:  # an answer to an earlier query, once the end is known
+            return
         self.on_raw(key, payload)
-        if self.finished and not finished_before:
+        if self.done is not None:
             self.counters["scan_end_queried"] += 1
             event(self.log, logging.WARNING, "the scan's end came by query (its message was lost)")
+
+    def latest_iteration(self) -> int:
+        """The latest iteration of this scan a recomposition is held of (-1: none)."""
+        return max((int(line["iteration"]) for line in self.iterations), default=-1)
+
+    def holds_final_recomposition(self) -> bool:
+        """Whether the recomposition of the scan's final iteration is in (the scan has ended)."""
+        return self.done is not None and self.latest_iteration() >= self.done.iterations - 1
+
+    def wait_for_final_recomposition(self) -> None:
+        """While the outputs wait for the scan's final recomposition: ask the planner for its latest
+        one every ``scan_end_query_timeout_s``; past ``final_recomposition_wait_s`` write the outputs
+        with the latest held."""
+        if self.final_deadline is None or self.finished:
+            return
+        now = time.monotonic()
+        if now >= self.final_deadline:
+            self.counters["final_recomposition_missing"] += 1
+            event(self.log, logging.WARNING, "the scan's final recomposition never came: writing the outputs "
+                  "with the latest held", final=self.done.iterations - 1, latest=self.latest_iteration())
+            self.write_outputs()
+        elif now - self._final_asked >= self.config.scan_end_query_timeout_s:
+            self._final_asked = now
+            self.ask_raw(keys.RECOMPOSITION, self.on_recomposition_answer,
+                         timeout_s=self.config.scan_end_query_timeout_s)
+
+    def on_recomposition_answer(self, key: str, payload: bytes) -> None:
+        """The planner's latest Recomposition, asked for while the outputs wait: recorded and kept
+        as the published message would have been when it is later than what is held."""
+        if self.finished:
+            return
+        try:
+            recomposition = decode(payload, Recomposition)
+        except MessageError as exc:
+            self.counters["rejected"] += 1
+            event(self.log, logging.WARNING, "rejected recomposition answer", key=key, error=str(exc))
+            return
+        if recomposition.header.scan != self.scan or recomposition.iteration <= self.latest_iteration():
+            return
+        self.counters["final_recomposition_queried"] += 1
+        event(self.log, logging.WARNING, "the scan's final recomposition came by query (its message was lost)",
+              iteration=recomposition.iteration)
+        self.on_raw(key, payload)
 
     def draw(self, msg: Message, log_time_ns: int) -> None:
         """Write the Foxglove channels of ``msg`` at the raw message's log time; a message they cannot
@@ -255,11 +317,30 @@ class RecorderService(Service):
         self.iterations.append(record)
         self.iteration_file.write((json.dumps(record) + "\n").encode())
         self.write_out()
+        if self.final_deadline is not None and self.holds_final_recomposition():
+            self.write_outputs()
 
     def on_done(self, done: ScanDone) -> None:
+        """The scan's end (the first copy: the message, or the planner's answer): the outputs are
+        written now when the recomposition of its final iteration is in, else once it is
+        (:meth:`wait_for_final_recomposition`)."""
+        if self.done is not None:
+            return
+        self.done = done
+        if self.holds_final_recomposition():
+            self.write_outputs()
+            return
+        event(self.log, logging.WARNING, "the scan ended before its final recomposition came: asking the planner",
+              final=done.iterations - 1, latest=self.latest_iteration())
+        self.final_deadline = time.monotonic() + self.config.final_recomposition_wait_s
+        self.wait_for_final_recomposition()
+
+    def write_outputs(self) -> None:
         """Close the recording (the outcome as metadata, recomposition.json and topdown.png as
         attachments) and write the scene outputs (recomposition.json last)."""
+        done = self.done
         self.finished = True
+        self.final_deadline = None
         if self.recomposition is not None:
             recomposition = self.recomposition
         elif self.iterations:
@@ -319,5 +400,7 @@ class RecorderService(Service):
 
     def on_stop(self) -> None:
         if hasattr(self, "recording"):
+            if self.done is not None and not self.finished:  # stopped while the final recomposition was awaited
+                self.write_outputs()
             self.finished = True
             self.write_out()

@@ -59,7 +59,8 @@ def test_only_experts_serve_rpc_and_hold_worker_tokens():
 def test_the_recorder_only_reads():
     recorder = acl.TRAFFIC["recorder"]
     assert recorder.publishes == ("recompose/health/recorder/*",)
-    assert recorder.queries == ("recompose/*/scan/done",)  # the scan's end, in case its message was lost
+    # the scan's end and its final recomposition, in case their messages were lost
+    assert recorder.queries == ("recompose/*/scan/done", "recompose/*/recomposition")
     assert recorder.serves == ("recompose/schema/recorder/*",)  # its schema versions, nothing else
 
 
@@ -253,6 +254,10 @@ MATRIX = [
     ("serve", "planner", "recorder", "recompose/{r}/scan/done", ALLOW),
     ("query", "recorder", "planner", "recompose/{r}/scan/done", ALLOW),
     ("serve", "capture", "recorder", "recompose/{r}/scan/done", DENY),
+    ("serve", "planner", "recorder", "recompose/{r}/recomposition", ALLOW),
+    ("query", "recorder", "planner", "recompose/{r}/recomposition", ALLOW),
+    ("serve", "fusion", "recorder", "recompose/{r}/recomposition", DENY),
+    ("query", "viewer", "planner", "recompose/{r}/recomposition", DENY),
     ("query", "recorder", "fusion", "recompose/{r}/fusion/state", DENY),
     ("query", "viewer", "planner", "recompose/{r}/scan/done", DENY),
 ]

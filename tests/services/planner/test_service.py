@@ -208,8 +208,9 @@ def test_no_scan_starts_while_a_peer_speaks_another_schema(tiny_catalog, tmp_pat
 
 
 def test_a_recorder_and_a_runner_that_missed_scan_done_end_by_asking_the_planner(tiny_catalog, tmp_path):
-    """The planner serves its ScanDone once sent: a recorder and a runner's monitor that were not
-    listening when it was published (both start after it) still end the scan, by query."""
+    """The planner serves its ScanDone once sent, and its latest Recomposition: a recorder and a
+    runner's monitor that were not listening when they were published (both start after them) still
+    end the scan, by query, and the recorder writes the scan's final recomposition."""
     from services.app.monitor import ScanMonitor
     from services.recorder.recording import recorded_messages
     from services.recorder.service import RecorderService
@@ -230,7 +231,13 @@ def test_a_recorder_and_a_runner_that_missed_scan_done_end_by_asking_the_planner
         finally:
             monitor.close()
             recorder.close()
-    assert recorder.counters["scan_end_queried"] == 1
+    assert recorder.counters["scan_end_queried"] == 1 and recorder.counters["final_recomposition_queried"] == 1
+    final = seen[keys.RECOMPOSITION][-1]
+    assert final.iteration == published.iterations - 1
+    written = json.loads((out / "recomposition.json").read_text())
+    assert [o["id"] for o in written["objects"]] == [o.id for o in final.objects]
+    lines = [json.loads(line) for line in (out / "recompositions.jsonl").read_text().splitlines()]
+    assert [line["iteration"] for line in lines] == [final.iteration]  # the final one, asked for
     assert monitor.progress.scan_end_by_query and monitor.progress.done.reason == published.reason
     assert (out / "recomposition.json").exists() and (out / "scene.glb").exists()
     (recorded,) = [m for m in recorded_messages(out / "recording.mcap") if m.topic == "recompose/r1/scan/done"]

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from planner_rooms import room_grid, room_layout, scene_state
 
 from common import keys
-from common.codec import decode
+from common.codec import decode, encode
 from common.config import DeploymentConfig, TransportConfig
 from common.geometry import yaw_to_quat
 from common.messages import (
@@ -25,10 +25,11 @@ from common.messages import (
     ViewDone,
 )
 from common.obb import OBB
-from common.transport import Publisher, alive_now, open_session
+from common.transport import Bus, Publisher, alive_now, open_session
 from services.app.launcher import ServiceSpec, Stack
 from services.recorder.recording import recorded_messages, segment_paths
 from services.recorder.replay import recording_info
+from services.recorder.service import RecorderService
 
 
 def _placed(catalog, object_id, x):
@@ -122,7 +123,8 @@ def test_a_recorder_killed_mid_scan_writes_the_next_segment_and_readers_see_ever
                                                                                                tmp_path):
     out = tmp_path / "out"
     deployment = DeploymentConfig(robot="r1", scan="s1", services={
-        "recorder": {"out_dir": str(out), "catalog": str(tiny_catalog.root), "flush_period_s": 0.2}})
+        "recorder": {"out_dir": str(out), "catalog": str(tiny_catalog.root), "flush_period_s": 0.2,
+                     "final_recomposition_wait_s": 1.0}})  # no planner to ask for recomposition 3
     first = out / "recording.mcap"
 
     def goals_recorded() -> list[int]:
@@ -154,3 +156,86 @@ def test_a_recorder_killed_mid_scan_writes_the_next_segment_and_readers_see_ever
     assert (info.complete, info.segments, info.identity["scan"]) == (False, 2, "s1")
     final = json.loads((out / "recomposition.json").read_text())
     assert [o["id"] for o in final["objects"]] == [1], "the recomposition from before the kill (recompositions.jsonl)"
+
+
+def _recorder(out, router, catalog, **config) -> RecorderService:
+    """A recorder in this process on its own session to ``router``."""
+    recorder = RecorderService(DeploymentConfig(robot="r1", scan="s1", services={"recorder": {
+        "out_dir": str(out), "catalog": str(catalog.root), "flush_period_s": 0.2, **config}}))
+    recorder.start(Bus(open_session(TransportConfig(connect=[router.endpoint])), "r1", "s1"))
+    return recorder
+
+
+def _run_until_finished(recorder: RecorderService, timeout_s: float) -> float:
+    """Step ``recorder`` until it wrote the scan's outputs; the seconds it took."""
+    started = time.monotonic()
+    while not recorder.finished:
+        assert time.monotonic() - started < timeout_s, "the recorder did not write the outputs"
+        recorder.step(0.05)
+    return time.monotonic() - started
+
+
+def _scan_without_its_final_recomposition(client, catalog) -> None:
+    """Recompositions 0 and 1, then ScanDone(iterations=3): recomposition 2 was lost on the way."""
+    recompositions = Publisher(client, keys.topic("r1", keys.RECOMPOSITION), "r1", "s1", large=True)
+    done = Publisher(client, keys.topic("r1", keys.SCAN_DONE), "r1", "s1")
+    time.sleep(1.0)  # let the recorder's subscription propagate
+    for iteration in (0, 1):
+        recompositions.put(Recomposition(iteration=iteration, objects=[_placed(catalog, 1, 1.0)]))
+    time.sleep(0.3)
+    done.put(ScanDone(iterations=3, reason="view budget spent"))
+
+
+def test_a_lost_final_recomposition_is_asked_for_before_the_outputs_are_written(tiny_catalog, tmp_path, router,
+                                                                                   client):
+    """The planner serves its latest Recomposition: on a ScanDone of 3 iterations with only
+    recompositions 0 and 1 in, the recorder asks for it and writes the outputs of iteration 2."""
+    out = tmp_path / "out"
+    final = Recomposition(iteration=2, objects=[_placed(tiny_catalog, 1, 1.2), _placed(tiny_catalog, 2, 3.0)])
+    final.stamped("r1", "s1", 2)
+    asked = []
+    key = keys.topic("r1", keys.RECOMPOSITION)
+
+    def serve(query) -> None:
+        asked.append(time.monotonic())
+        query.reply(key, encode(final))
+
+    planner = client.declare_queryable(key, serve)
+    recorder = _recorder(out, router, tiny_catalog)
+    try:
+        _scan_without_its_final_recomposition(client, tiny_catalog)
+        _run_until_finished(recorder, 20)
+    finally:
+        recorder.close()
+        planner.undeclare()
+    assert recorder.counters["final_recomposition_queried"] == 1 and len(asked) >= 1
+    assert recorder.counters["final_recomposition_missing"] == 0
+    written = json.loads((out / "recomposition.json").read_text())
+    assert [o["id"] for o in written["objects"]] == [1, 2] and written["objects"][0]["translation"][0] == 1.2
+    lines = [json.loads(line) for line in (out / "recompositions.jsonl").read_text().splitlines()]
+    assert [line["iteration"] for line in lines] == [0, 1, 2]
+    recorded = [decode(m.payload, Recomposition).iteration for m in recorded_messages(out / "recording.mcap")
+                if m.type_name == "Recomposition"]
+    assert recorded == [0, 1, 2]  # the answer recorded as the lost message would have been
+    with open(out / "recording.mcap", "rb") as stream:
+        metadata = {m.name: m.metadata for m in make_reader(stream).iter_metadata()}
+    assert metadata["recompose.scan_done"]["objects"] == "2"
+
+
+def test_the_outputs_wait_for_the_final_recomposition_a_bounded_time(tiny_catalog, tmp_path, router, client):
+    """Nobody answers: the outputs are written after ``final_recomposition_wait_s`` with the latest held."""
+    out = tmp_path / "out"
+    recorder = _recorder(out, router, tiny_catalog, final_recomposition_wait_s=1.5, scan_end_query_timeout_s=0.5)
+    try:
+        _scan_without_its_final_recomposition(client, tiny_catalog)
+        deadline = time.monotonic() + 10
+        while recorder.done is None:
+            assert time.monotonic() < deadline, "the ScanDone did not come"
+            recorder.step(0.05)
+        waited_s = _run_until_finished(recorder, 10)
+    finally:
+        recorder.close()
+    assert 1.2 <= waited_s < 3.0
+    assert recorder.counters["final_recomposition_missing"] == 1 and recorder.counters["final_recomposition_queried"] == 0
+    written = json.loads((out / "recomposition.json").read_text())
+    assert [o["id"] for o in written["objects"]] == [1] and written["objects"][0]["translation"][0] == 1.0
