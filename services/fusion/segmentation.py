@@ -53,13 +53,17 @@ class FusionSegmentationConfig:
     """Frames being segmented at once ahead of their integration (integration keeps their order)."""
     wait_for_workers_s: float = 30.0
     """With no worker alive, how long a frame waits for one to come up before it is integrated
-    unsegmented (the expert may start after fusion)."""
+    unsegmented (the expert may start after fusion); also how long a call that lost its workers is
+    made again, seconds."""
+    retry_pause_s: float = 0.5
+    """A call that lost its workers while one still looks alive (its liveliness token not dropped
+    yet, or no route to it yet: a router restarting) is made again after this pause, seconds."""
 
     def __post_init__(self) -> None:
         if (self.width < 0 or self.timeout_s <= 0 or min(self.attempts, self.in_flight) < 1 or self.wait_for_workers_s < 0
-                or self.edge_erosion_px < 0 or not 0 <= self.min_score <= 1):
-            raise ValueError("fusion.segmentation: width, wait, edge_erosion_px >= 0, timeout > 0, attempts and in_flight >= 1, "
-                             "min_score in [0, 1] expected")
+                or self.retry_pause_s < 0 or self.edge_erosion_px < 0 or not 0 <= self.min_score <= 1):
+            raise ValueError("fusion.segmentation: width, wait, retry pause, edge_erosion_px >= 0, timeout > 0, attempts and "
+                             "in_flight >= 1, min_score in [0, 1] expected")
 
 
 def request_frame(frame: RGBDFrame, width: int) -> SegmentFrame:
@@ -116,11 +120,13 @@ def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConf
     """``frame`` with the pool's masks; a frame that carries a mask comes back as it is.
 
     With no worker alive the frame waits up to ``wait_for_workers_s`` for one to come up — also
-    when the workers drop out in the middle of the call (a restarted router ends every query and
-    liveliness token at once: the call fails with no worker left alive): the call is made again
-    once one is back (``made_again()`` is called each time), so a frame is integrated without
-    objects only when no worker came within the wait. A call that failed while a worker stays
-    alive is not made again. Raises :class:`common.rpc.RpcFailure`."""
+    when the call lost its workers (a restarted router ends every query and liveliness token at
+    once; the queries may end before the tokens do): failed with no worker left alive, or with
+    every attempt ended unanswered before the pool's deadline, the call is made again once a worker
+    is back, or after ``retry_pause_s`` while one still looks alive (``made_again()`` is called each
+    time), until ``wait_for_workers_s`` has passed. So a frame is integrated without objects only
+    when no worker answered within the wait. A call that timed out on a live worker or that the
+    worker refused is not made again. Raises :class:`common.rpc.RpcFailure`."""
     if frame.instance_mask is not None:
         return frame
     request = SegmentRequest(frames=[request_frame(frame, config.width)], preset=config.preset)
@@ -128,13 +134,16 @@ def segmented(frame: RGBDFrame, pool: WorkerPool, config: FusionSegmentationConf
     while True:
         if not pool.workers():
             pool.wait_for_workers(1, max(0.0, deadline - time.monotonic()))
+        called = time.monotonic()
         try:
             reply = pool.call("segment", request, SegmentReply)
         except (NoWorkers, RpcTimeout) as exc:
-            dropped_out = isinstance(exc, NoWorkers) or not pool.workers()
-            if not dropped_out or time.monotonic() >= deadline:
+            lost = isinstance(exc, NoWorkers) or not pool.workers() or time.monotonic() - called < pool.timeout_s
+            if not lost or time.monotonic() >= deadline:
                 raise
             made_again()
+            if pool.workers():  # not yet seen to drop out, or not reachable yet
+                time.sleep(min(config.retry_pause_s, max(0.0, deadline - time.monotonic())))
         else:
             return with_masks(frame, reply.results[0], config)
 

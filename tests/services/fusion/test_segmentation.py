@@ -118,12 +118,15 @@ def test_without_an_expert_frames_still_build_the_grid(room_scans, tmp_path):
 
 
 class _FailingPool:
-    """A segmentation pool whose first calls fail with ``failures`` (one per call), each leaving
-    the pool with ``alive_after`` live workers, then answer with one chair; waiting for a worker
-    brings one back at once."""
+    """A segmentation pool whose first calls fail with ``failures`` (one per call, each after
+    ``failing_s``), each leaving the pool with ``alive_after`` live workers, then answer with one
+    chair; waiting for a worker brings one back at once."""
 
-    def __init__(self, failures: list[Exception], alive_after: bool = False):
-        self.failures, self.alive_after = list(failures), alive_after
+    timeout_s = 0.2
+    """The pool's deadline of one call, seconds."""
+
+    def __init__(self, failures: list[Exception], alive_after: bool = False, failing_s: float = 0.0):
+        self.failures, self.alive_after, self.failing_s = list(failures), alive_after, failing_s
         self.calls, self.waits, self.alive = 0, 0, True
 
     def workers(self) -> list[str]:
@@ -137,6 +140,7 @@ class _FailingPool:
     def call(self, method: str, request, reply_type):
         self.calls += 1
         if self.failures:
+            time.sleep(self.failing_s)
             self.alive = self.alive_after
             raise self.failures.pop(0)
         small = np.zeros((120, 160), np.int32)
@@ -145,8 +149,10 @@ class _FailingPool:
                                                 instances=[InstanceLabel(label=1, category="chair", score=0.9)])])
 
 
-@pytest.mark.parametrize("failure", [NoWorkers("no live segmentation worker"),
-                                     RpcTimeout("segmentation.segment failed after 2 attempt(s): w0 gave no reply")])
+LOST = RpcTimeout("segmentation.segment failed after 2 attempt(s): w0 gave no reply after 0.01 s")
+
+
+@pytest.mark.parametrize("failure", [NoWorkers("no live segmentation worker"), LOST])
 def test_a_frame_whose_workers_drop_out_mid_call_is_segmented_once_one_is_back(failure):
     """A restarted router ends every query and liveliness token at once: the call fails with no
     worker left alive, and is made again once one is back instead of the frame going in without objects."""
@@ -157,8 +163,21 @@ def test_a_frame_whose_workers_drop_out_mid_call_is_segmented_once_one_is_back(f
     assert np.count_nonzero(masked.instance_mask == 1) == 120 * 160 and masked.labels[0].category == "chair"
 
 
-def test_a_call_that_failed_while_its_worker_stays_alive_is_not_made_again():
-    pool = _FailingPool([RpcTimeout("segmentation.segment: w0 unanswered")], alive_after=True)
+def test_a_call_whose_queries_ended_before_the_liveliness_is_made_again_after_a_pause():
+    """The queries end before the tokens drop (seen in the chaos suite's router restart): the call
+    failed unanswered well before its deadline while the worker still looks alive; it is made
+    again after ``retry_pause_s``, not at once and not never."""
+    pool, made_again = _FailingPool([LOST, LOST], alive_after=True), []
+    started = time.monotonic()
+    masked = segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=5.0, retry_pause_s=0.1),
+                       lambda: made_again.append(1))
+    assert pool.calls == 3 and pool.waits == 0 and len(made_again) == 2 and masked.labels
+    assert 0.2 <= time.monotonic() - started < 1.0
+
+
+def test_a_call_that_timed_out_on_a_live_worker_is_not_made_again():
+    pool = _FailingPool([RpcTimeout("segmentation.segment: w0 unanswered")], alive_after=True,
+                        failing_s=_FailingPool.timeout_s)
     with pytest.raises(RpcTimeout):
         segmented(_frame(), pool, FusionSegmentationConfig(wait_for_workers_s=5.0))
     assert pool.calls == 1
