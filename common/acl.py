@@ -122,7 +122,7 @@ TRAFFIC: dict[str, Grant] = {
                           queries=ROS_ACTIONS + _ros("tf_static/**"), watches=_ros("tf_static/**")),
     "fusion": _per_robot("fusion", publishes=_topics(keys.FUSION_STATE, keys.LOCALISATION),
                          subscribes=_topics(keys.RGBD, keys.VIEW), serves=_topics(keys.FUSION_STATE),
-                         queries=(_rpc("segmentation"),), watches=(_workers_alive("segmentation"),)),
+                         queries=(_rpc("segmentation"),), watches=(_workers_alive("segmentation"), _robot_alive("planner"))),
     "planner": _per_robot("planner",
                           publishes=_topics(keys.NAV_GOAL, keys.RECOMPOSITION, keys.INTEREST, keys.SCAN_DONE,
                                             keys.PLANNER_HEARTBEAT),

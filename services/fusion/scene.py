@@ -76,6 +76,11 @@ class FusionConfig:
     session's lease may have run out and what was published meanwhile is lost) announces its
     latest state when it runs again, so the planner retakes a view it lacks at once, seconds (longer
     than an expert call may hold the loop: segmentation.timeout_s)."""
+    frozen_announce_wait_s: float = 20.0
+    """After such a freeze, the announcement waits until the planner can be heard (its liveliness
+    token answers a query through the router: a session whose lease ran out has reconnected), at
+    most this long, seconds: an announcement made on the dead session is lost, and the planner
+    then waits for its state watchdog."""
     segmentation: FusionSegmentationConfig = field(default_factory=FusionSegmentationConfig)
     """Masks from the segmentation expert for frames that carry none (the service)."""
 

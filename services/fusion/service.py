@@ -39,6 +39,7 @@ from common.config import service_config
 from common.logs import event
 from common.messages import RGBDFrame, ViewDone
 from common.runtime import Service
+from common.transport import alive_now
 from services.fusion.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from services.fusion.intake import FrameRejected
 from services.fusion.scene import FusionConfig, SceneFusion
@@ -69,6 +70,9 @@ class FusionService(Service):
         self._told_lacking = False
         """The planner was told, since the last view fused, that a view is lacking (an announcement
         or a refusal): once is enough, the goal is sent again once."""
+        self._announce_by: float | None = None
+        """After a freeze, the time (time.monotonic()) by which the latest state is announced, if
+        the planner cannot be heard sooner (see :meth:`check_frozen`); None: nothing to announce."""
         self._pending: tuple[ViewDone, float] | None = None
         """A view waiting for its last frames, with its deadline (time.monotonic())."""
         self._checkpoint_due = False
@@ -131,15 +135,22 @@ class FusionService(Service):
 
     def check_frozen(self) -> None:
         """After the loop stood still ``frozen_after_s`` (see FusionConfig), announce the latest
-        state: a view whose ViewDone or frames were lost meanwhile is taken again."""
+        state — a view whose ViewDone or frames were lost meanwhile is taken again — as soon as
+        the planner can be heard, or after ``frozen_announce_wait_s``."""
         now, last = time.monotonic(), self._ticked
         self._ticked = now
-        if now - last < self.config.frozen_after_s or self.fusion.latest is None:
-            return
-        self.counters["freezes_announced"] += 1
-        event(self.log, logging.WARNING, "the loop stood still (frozen or starved): announcing the latest state",
-              stood_s=round(now - last, 1), latest=self.fusion.iteration)
-        self.state_publisher.put(self.fusion.latest)
+        if now - last >= self.config.frozen_after_s and self.fusion.latest is not None:
+            self.counters["freezes_announced"] += 1
+            event(self.log, logging.WARNING, "the loop stood still (frozen or starved): announcing the latest state "
+                  "once the planner can hear it", stood_s=round(now - last, 1), latest=self.fusion.iteration)
+            self._announce_by = now + self.config.frozen_announce_wait_s
+        if self._announce_by is not None and (now >= self._announce_by or self.planner_heard()):
+            self._announce_by = None
+            self.state_publisher.put(self.fusion.latest)
+
+    def planner_heard(self) -> bool:
+        """Whether this robot's planner's liveliness token answers a query (through the router)."""
+        return bool(alive_now(self.bus.session, keys.robot_alive(self.robot, "planner"), timeout_s=0.5))
 
     def on_frame(self, frame: RGBDFrame) -> None:
         """Queue a frame (sent to the expert when it has no masks) and integrate those whose turn has come."""

@@ -231,6 +231,8 @@ MATRIX = [
     ("token", "intruder", "planner", "recompose/alive/perception/{w}", DENY),
     ("watch", "planner", "perception", "recompose/alive/perception/{w}", ALLOW),
     ("watch", "capture", "perception", "recompose/alive/perception/{w}", DENY),
+    ("watch", "fusion", "planner", "recompose/{r}/alive/planner", ALLOW),  # can the planner hear it, after a freeze
+    ("watch", "fusion", "capture", "recompose/{r}/alive/capture", DENY),
     ("watch", "intruder", "perception", "recompose/alive/perception/{w}", DENY),
     ("put", "operator", "capture", "recompose/{r}/operator/command", ALLOW),
     ("put", "capture", "operator", "recompose/{r}/operator/state", ALLOW),

@@ -156,9 +156,11 @@ def test_a_view_whose_first_frames_never_came_is_refused_once_and_fused_when_sen
         bus.close()
 
 
-def test_a_fusion_whose_loop_stood_still_announces_its_latest_state():
+def test_a_fusion_whose_loop_stood_still_announces_its_latest_state_once_the_planner_can_hear_it():
     """SIGSTOPped (or starved) past frozen_after_s, fusion may have missed a ViewDone: it publishes
-    its latest state when it runs again, and the planner retakes the view it lacks."""
+    its latest state when it runs again, and the planner retakes the view it lacks. Its session's
+    lease may have run out meanwhile, and a state published before it has reconnected is lost:
+    the announcement waits until the planner's token answers, or frozen_announce_wait_s."""
     import logging
     import time as clock
     from collections import Counter
@@ -167,17 +169,33 @@ def test_a_fusion_whose_loop_stood_still_announces_its_latest_state():
     from services.fusion.scene import FusionConfig
     from services.fusion.service import FusionService
 
-    published = []
-    fusion = SimpleNamespace(config=FusionConfig(frozen_after_s=0.2), fusion=SimpleNamespace(latest="state 1",
-                             iteration=1), counters=Counter(), log=logging.getLogger("test"),
-                             state_publisher=SimpleNamespace(put=published.append), _ticked=clock.monotonic())
+    def stalled(wait_s: float, heard: list[bool]) -> SimpleNamespace:
+        fusion = SimpleNamespace(config=FusionConfig(frozen_after_s=0.2, frozen_announce_wait_s=wait_s),
+                                 fusion=SimpleNamespace(latest="state 1", iteration=1), counters=Counter(),
+                                 log=logging.getLogger("test"), published=[], _announce_by=None,
+                                 _ticked=clock.monotonic(), planner_heard=lambda: heard[0])
+        fusion.state_publisher = SimpleNamespace(put=fusion.published.append)
+        return fusion
+
+    heard = [False]
+    fusion = stalled(60.0, heard)
     FusionService.check_frozen(fusion)
-    assert published == []
+    assert fusion.published == []
     clock.sleep(0.25)  # the loop stood still
     FusionService.check_frozen(fusion)
-    assert published == ["state 1"] and fusion.counters["freezes_announced"] == 1
+    assert fusion.published == [] and fusion.counters["freezes_announced"] == 1  # the session is not back yet
+    heard[0] = True
     FusionService.check_frozen(fusion)
-    assert published == ["state 1"]
+    assert fusion.published == ["state 1"]
+    FusionService.check_frozen(fusion)
+    assert fusion.published == ["state 1"]  # once
+
+    fusion = stalled(0.1, [False])  # the planner never answers: announced after the wait all the same
+    clock.sleep(0.25)
+    FusionService.check_frozen(fusion)
+    clock.sleep(0.15)
+    FusionService.check_frozen(fusion)
+    assert fusion.published == ["state 1"]
 
 
 def test_a_view_waits_for_its_last_frame_when_a_restarted_capture_numbers_frames_again():
