@@ -146,8 +146,8 @@ def _rigid_transform(values: np.ndarray) -> str | None:
     rotation = [row[:3] for row in rows[:3]]
     if not all(abs(entry) <= 1.0 + QUATERNION_NORM_TOLERANCE for row in rotation for entry in row):
         return f"rotation entries must lie within ±1, got {rotation}"
-    columns = list(zip(*rotation))
-    error = max(abs(sum(a * b for a, b in zip(columns[i], columns[j])) - (i == j)) for i in range(3) for j in range(3))
+    columns = list(zip(*rotation, strict=True))
+    error = max(abs(sum(a * b for a, b in zip(columns[i], columns[j], strict=True)) - (i == j)) for i in range(3) for j in range(3))
     (a, b, c), (d, e, f), (g, h, k) = rotation
     determinant = a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
     if not error <= QUATERNION_NORM_TOLERANCE or not determinant > 0:
