@@ -35,16 +35,15 @@ def test_zenoh_config_defaults_are_loopback_without_multicast():
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
 
 
-def test_a_message_beyond_the_receive_limit_is_never_taken_in(router):
-    assert json.loads(zenoh_config(TransportConfig()).get_json("transport/link/rx/max_message_size")) == \
-        256 * 1024 * 1024 + 64 * 1024  # the codec's largest message and framing, not Zenoh's 1 GiB
-    small = open_session(TransportConfig(connect=[router.endpoint], max_message_bytes=1 << 20))
+def _sizes_taken_in(router, receiver: zenoh.Session, sizes: list[int]) -> list[int]:
+    """The sizes of the messages of ``sizes`` (sent in order by another client) that ``receiver``
+    took in; closes ``receiver``."""
     sender = open_session(TransportConfig(connect=[router.endpoint]))
     heard: list[int] = []
-    small.declare_subscriber("limit/test", lambda sample: heard.append(len(sample.payload.to_bytes())))
+    receiver.declare_subscriber("limit/test", lambda sample: heard.append(len(sample.payload.to_bytes())))
     time.sleep(0.5)
     try:
-        for size in (2 << 20, 256 << 10):
+        for size in sizes:
             sender.put("limit/test", bytes(size))
         deadline = time.monotonic() + 5
         while not heard and time.monotonic() < deadline:
@@ -52,8 +51,16 @@ def test_a_message_beyond_the_receive_limit_is_never_taken_in(router):
         time.sleep(0.3)
     finally:
         sender.close()
-        small.close()
-    assert heard == [256 << 10]  # the 2 MiB message was dropped on the way in, the next one came
+        receiver.close()
+    return heard
+
+
+def test_a_message_beyond_the_receive_limit_is_never_taken_in(router):
+    assert json.loads(zenoh_config(TransportConfig()).get_json("transport/link/rx/max_message_size")) == \
+        256 * 1024 * 1024 + 64 * 1024  # the codec's largest message and framing, not Zenoh's 1 GiB
+    small = open_session(TransportConfig(connect=[router.endpoint], max_message_bytes=1 << 20))
+    # the 2 MiB message is dropped on the way in, the next one comes
+    assert _sizes_taken_in(router, small, [2 << 20, 256 << 10]) == [256 << 10]
     with pytest.raises(ValueError, match="max_message_bytes"):
         zenoh_config(TransportConfig(max_message_bytes=10))
 
@@ -75,21 +82,7 @@ def test_each_role_takes_in_at_most_its_receive_limit(router):
         zenoh_config(TransportConfig(receive_limits={"planner": 10}), "planner")
 
     operator = open_session(TransportConfig(connect=[router.endpoint]), role="operator")  # 4 MiB
-    sender = open_session(TransportConfig(connect=[router.endpoint]))
-    heard: list[int] = []
-    operator.declare_subscriber("limit/role", lambda sample: heard.append(len(sample.payload.to_bytes())))
-    time.sleep(0.5)
-    try:
-        for size in (5 << 20, 3 << 20):
-            sender.put("limit/role", bytes(size))
-        deadline = time.monotonic() + 5
-        while not heard and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.3)
-    finally:
-        sender.close()
-        operator.close()
-    assert heard == [3 << 20]
+    assert _sizes_taken_in(router, operator, [5 << 20, 3 << 20]) == [3 << 20]
 
 
 def test_the_deployment_guide_lists_each_roles_receive_limit():
