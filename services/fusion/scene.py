@@ -112,10 +112,11 @@ class SceneFusion:
         dense; per view clean (object cleaning, merge, split), layout, state."""
         self.latest: SceneState | None = None
         """The state published after the last view, None before the first."""
-        self.view_frames: list[bytes] = []
-        """Identities (:func:`frame_identity`) of the frames integrated since the last finished view."""
-        self.last_view_frames: list[bytes] = []
-        """Identities of the frames integrated in the last finished view."""
+        self.view_frames: dict[bytes, bool] = {}
+        """Identities (:func:`frame_identity`) of the frames integrated since the last finished
+        view, each with whether it had masks (objects) when it was."""
+        self.last_view_frames: dict[bytes, bool] = {}
+        """The same for the frames integrated in the last finished view."""
 
     @property
     def iteration(self) -> int:
@@ -125,9 +126,12 @@ class SceneFusion:
     def holds(self, frame: RGBDFrame) -> bool:
         """Whether a copy of ``frame`` was integrated in the current view or the last finished one:
         what capture sends again is its last view, and frames of it that came the first time (some
-        did, or all, before their answer or the rest were lost) are in the memory already."""
+        did, or all, before their answer or the rest were lost) are in the memory already. A copy
+        that went in without masks (no segmentation worker answered) does not hold a copy that has
+        them: that one still brings the frame's objects."""
         identity = frame_identity(frame)
-        return identity in self.view_frames or identity in self.last_view_frames
+        held = self.view_frames.get(identity, self.last_view_frames.get(identity))
+        return held is not None and (held or frame.instance_mask is None)
 
     def integrate(self, frame: RGBDFrame) -> dict[int, int]:
         """Fuse one frame; returns frame label -> object id. Raises FrameRejected, changing nothing.
@@ -151,7 +155,7 @@ class SceneFusion:
         self.stage_seconds.update(localise=localised - started, intake=intake - localised, objects=objects - intake,
                                   grid=grid - objects, dense=time.perf_counter() - grid)
         self.n_frames += 1
-        self.view_frames.append(identity)
+        self.view_frames[identity] = self.view_frames.get(identity, False) or frame.instance_mask is not None
         return labels_to_ids
 
     def finish_view(self, view: ViewDone) -> SceneState:
@@ -167,7 +171,7 @@ class SceneFusion:
         self.tracker.finalize_view(layout)
         cleaned = time.perf_counter()
         self.latest = self.scene_state(view.iteration, layout, pose)
-        self.last_view_frames, self.view_frames = self.view_frames, []
+        self.last_view_frames, self.view_frames = self.view_frames, {}
         self.stage_seconds.update(layout=laid_out - started, clean=cleaned - laid_out,
                                   state=time.perf_counter() - cleaned)
         return self.latest
@@ -219,7 +223,7 @@ class SceneFusion:
                 "occupancy": self.occupancy.to_state(),
                 "dense": self.dense.to_state() if self.dense is not None else None,
                 "latest": encode(self.latest) if self.latest is not None else None,
-                "view_frames": list(self.view_frames), "last_view_frames": list(self.last_view_frames)}
+                "view_frames": list(self.view_frames.items()), "last_view_frames": list(self.last_view_frames.items())}
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`to_state` tree (ValueError if it does not fit this config)."""
@@ -233,5 +237,5 @@ class SceneFusion:
             self.dense.load_state(state["dense"])
         self.latest = decode(state["latest"], SceneState) if state["latest"] is not None else None
         # a checkpoint written before frames were remembered has none: every copy counts as new
-        self.view_frames = [bytes(identity) for identity in state.get("view_frames", [])]
-        self.last_view_frames = [bytes(identity) for identity in state.get("last_view_frames", [])]
+        self.view_frames = {bytes(identity): bool(masked) for identity, masked in state.get("view_frames", [])}
+        self.last_view_frames = {bytes(identity): bool(masked) for identity, masked in state.get("last_view_frames", [])}

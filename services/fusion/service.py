@@ -22,7 +22,8 @@ way: fusion republishes its latest state instead of fusing a partial view. A Vie
 state instead of fusing again. A view's frames sent again bring copies of the frames of it that
 came the first time (before the refusal, or before the answers that were lost): a copy of a frame
 of the current or the last view is skipped (``duplicate_frames``), so no frame counts twice — an
-object seen in one frame is not reported as seen in two. Frames and views come on separate subscriptions, so a ViewDone
+object seen in one frame is not reported as seen in two — unless the frame went in without masks
+and its copy has them (its objects count once then). Frames and views come on separate subscriptions, so a ViewDone
 may overtake the last frames of its view: it waits until a frame with its ``last_seq`` came, or
 ``view_wait_s`` passed.
 

@@ -108,3 +108,22 @@ def test_a_copy_of_a_frame_of_the_current_or_the_last_view_is_held(room_scans):
     fusion.finish_view(scan.view_done(1))
     assert all(fusion.holds(message) for message in second) and fusion.holds(moved)
     assert not any(fusion.holds(message) for message in first[1:] + later)
+
+
+def test_a_copy_without_masks_does_not_hold_one_with_them(room_scans):
+    """A frame integrated without masks (no segmentation worker answered) holds its copies without
+    masks, not a copy that has them: that one is integrated and brings the frame's objects."""
+    scan = room_scans(0)
+    fusion = SceneFusion()
+    frame = scan.messages(scan.views[0])[0]
+    assert frame.instance_mask is not None
+    unmasked = _spoiled(frame, lambda f: (setattr(f, "instance_mask", None), setattr(f, "labels", [])))
+    fusion.integrate(unmasked)
+    assert fusion.holds(unmasked) and not fusion.holds(frame)
+    fusion.integrate(frame)
+    assert fusion.holds(frame) and fusion.holds(unmasked)
+    fusion.finish_view(scan.view_done(0))
+    assert fusion.holds(frame) and fusion.holds(unmasked)
+    restored = SceneFusion()
+    restored.load_state(fusion.to_state())
+    assert restored.holds(frame) and restored.last_view_frames == fusion.last_view_frames
