@@ -28,13 +28,14 @@ def client_deployment(config: Path | None, connect: list[str] | None) -> tuple[D
     return deployment, transport
 
 
-def open_client(transport: TransportConfig, timeout_s: float) -> zenoh.Session:
-    """A session on ``transport``, waiting up to ``timeout_s`` for the router; exits 1 saying why
-    when none answers."""
+def open_client(transport: TransportConfig, timeout_s: float, role: str | None = None) -> zenoh.Session:
+    """A session on ``transport`` for a client of ``role`` (its receive limit, see
+    common.transport.receive_limit), waiting up to ``timeout_s`` for the router; exits 1 saying
+    why when none answers."""
     from common.transport import open_session
 
     try:
-        return open_session(transport, retry_s=timeout_s)
+        return open_session(transport, retry_s=timeout_s, role=role)
     except ConnectionError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None

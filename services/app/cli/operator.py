@@ -26,7 +26,7 @@ def _send(command: str, config: Path | None, robot: str | None, connect: list[st
 
     deployment, transport = client_deployment(config, connect)
     robot = robot or deployment.robot
-    session = open_client(transport, timeout)
+    session = open_client(transport, timeout, role="operator")
     try:
         state = send_command(session, robot, command, reason, timeout)
     except NoAnswer as exc:
