@@ -248,8 +248,13 @@ def test_a_short_scan_through_ros2_messages_scores_as_the_plain_demo(tiny_catalo
     ros2 = run_demo(DemoConfig(out=tmp_path / "ros2", robot_bridge="ros2", **settings))
     assert ros2["robot_bridge"] == "ros2" and ros2["done_reason"] == plain["done_reason"]
     assert 1 <= ros2["views"] <= 3 and ros2["n_gt"] == plain["n_gt"]
+    # The frames are not bit-identical both ways (after view 0 the two memories already differ by
+    # a few kB: the ROS 2 camera streams frames plain capture never renders, so the depth noise
+    # draws differ), and from the first NBV choice on the two scans part: at 3 views of a 20-object
+    # room one other choice moves CA by 0.2 (0.35 against 0.15 seen twice in CI). A broken ROS 2
+    # path (garbled frames, wrong poses) costs far more than that.
     for key in ("CA", "PA"):
-        assert abs(ros2[key] - plain[key]) <= 0.1, (key, ros2[key], plain[key])
+        assert abs(ros2[key] - plain[key]) <= 0.25, (key, ros2[key], plain[key])
     assert ros2["ATE_views"] == ros2["views"] and ros2["ATE_m"] < 0.15  # its truth log matched every view
     assert (tmp_path / "ros2" / "logs" / "sim-ros2.log").exists()
 
