@@ -146,9 +146,9 @@ def _rigid_transform(values: np.ndarray) -> str | None:
     rotation = [row[:3] for row in rows[:3]]
     if not all(abs(entry) <= 1.0 + QUATERNION_NORM_TOLERANCE for row in rotation for entry in row):
         return f"rotation entries must lie within ±1, got {rotation}"
-    columns = list(zip(*rotation, strict=True))
-    error = max(abs(sum(a * b for a, b in zip(columns[i], columns[j], strict=True)) - (i == j)) for i in range(3) for j in range(3))
-    (a, b, c), (d, e, f), (g, h, k) = rotation
+    (a, b, c), (d, e, f), (g, h, k) = rotation  # columns (a, d, g), (b, e, h), (c, f, k)
+    error = max(abs(a * a + d * d + g * g - 1), abs(b * b + e * e + h * h - 1), abs(c * c + f * f + k * k - 1),
+                abs(a * b + d * e + g * h), abs(a * c + d * f + g * k), abs(b * c + e * f + h * k))
     determinant = a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
     if not error <= QUATERNION_NORM_TOLERANCE or not determinant > 0:
         return f"rotation must be orthonormal and proper within {QUATERNION_NORM_TOLERANCE:g}, off by {error:.3g}"
@@ -295,10 +295,15 @@ def encode(msg: Message) -> bytes:
         return packed
     pieces = [_map_header(len(entries) + len(arrays)), memoryview(packed)[_MAP_HEADER_BYTES[packed[0]]:]]
     for name, array in arrays.items():  # as _encode_array makes it: dtype, shape, data
-        pieces += [msgpack.packb(name), _map_header(3), msgpack.packb("dtype"), msgpack.packb(array["dtype"]),
-                   msgpack.packb("shape"), msgpack.packb(array["shape"]), msgpack.packb("data"),
+        pieces += [_array_prefix(name, array["dtype"]), msgpack.packb(array["shape"]), b"\xa4data",
                    _bin_header(len(array["data"])), array["data"]]
     return b"".join(pieces)
+
+
+@functools.cache
+def _array_prefix(name: str, dtype: str) -> bytes:
+    """An array entry's wire form up to its shape: its key, a map of three, its dtype, the shape's key."""
+    return msgpack.packb(name) + _map_header(3) + msgpack.packb("dtype") + msgpack.packb(dtype) + msgpack.packb("shape")
 
 
 _MAP_HEADER_BYTES = {**{byte: 1 for byte in range(0x80, 0x90)}, 0xde: 3, 0xdf: 5}
@@ -358,6 +363,8 @@ _FIXED_SIZE = {0xC0: 1, 0xC2: 1, 0xC3: 1, 0xCA: 5, 0xCB: 9, 0xCC: 2, 0xCD: 3, 0x
 """Wire size of each scalar whose size its first byte fixes (nil, bools, floats, ints)."""
 _CONSTANTS = {0xC0: None, 0xC2: False, 0xC3: True}
 """The one-byte scalars: nil, false, true."""
+_UINT_WIDTH = {**{first: 0 for first in range(0x80)}, 0xCC: 1, 0xCD: 2, 0xCE: 4}
+"""Bytes after its first byte of each unsigned int form no larger than a uint32 (0: a positive fixint)."""
 _COUNT_BYTES = {0xDC: 2, 0xDD: 4, 0xDE: 2, 0xDF: 4}
 """The width of an array 16/32 or map 16/32 header's count after its first byte."""
 
@@ -530,46 +537,95 @@ class _Reader:
         first = self._bytes[self._offset]
         return self._scalar_bytes(path)[1 + _SIZED[first]:]
 
+    def canonical_array(self, ndim: int) -> tuple[str, list[int], memoryview] | None:
+        """An array map as the encoder writes it (keys dtype, shape, data in that order, a
+        fixstr dtype, a fixarray of ``ndim`` uint dims, then the whole bin) read in one step:
+        its dtype, shape and data (a view). None, without moving, when it is written any other
+        way, is cut short or is over a budget: the caller then reads it item by item, which
+        says what is wrong."""
+        view = self._bytes
+        head = bytes(view[self._offset:self._offset + 8])
+        if len(head) < 8 or head[:7] != b"\x83\xa5dtype" or not 0xA0 <= head[7] <= 0xBF:
+            return None
+        offset = self._offset + 8 + (head[7] & 0x1F)
+        dtype = str(view[self._offset + 8:offset], "utf-8")
+        if view[offset:offset + 7] != b"\xa5shape" + bytes((0x90 | ndim,)):
+            return None
+        offset, shape = offset + 7, []
+        for _ in range(ndim):
+            width = _UINT_WIDTH.get(view[offset]) if offset < len(view) else None
+            if width is None:
+                return None
+            shape.append(view[offset] if width == 0 else int.from_bytes(view[offset + 1:offset + 1 + width], "big"))
+            offset += 1 + width
+        kind = bytes(view[offset:offset + 6])
+        if kind[:5] != b"\xa4data" or kind[5:] not in (b"\xc4", b"\xc5", b"\xc6"):
+            return None
+        start = offset + 6 + _SIZED[kind[5]]
+        length = int.from_bytes(view[offset + 6:start], "big")
+        if start + length > len(view) or length > self._max_bin_len or self.items_left < 3 + ndim:
+            return None
+        self.items_left -= 3 + ndim
+        self._offset = start + length
+        return dtype, shape, view[start:self._offset]
+
     def key(self, path: str) -> str:
         """The next map key, which must be a str."""
+        offset = self._offset
+        if offset < len(self._bytes) and 0xA0 <= self._bytes[offset] <= 0xBF:  # a fixstr, as keys are written
+            return str(self._take(path, 1 + (self._bytes[offset] & 0x1F))[1:], "utf-8")
         kind = self.kind(path)
         if kind != "str":
             _fail(path, f"keys must be str, got a msgpack {kind}")
         return self.scalar(path)
 
 
+@dataclass(frozen=True)
+class _WireArray:
+    """What an array field's wire form must be, worked out once per field (decoding is per frame)."""
+
+    dtype: np.dtype
+    """The little-endian dtype it travels as."""
+    names: tuple[str, ...]
+    """The dtype names that are accepted: its ``str`` and, for one-byte types, its name."""
+    check_finite: bool
+    check: typing.Callable[[np.ndarray], str | None] | None
+
+
 @functools.cache
-def _wire_dtype(dtype: str) -> np.dtype:
-    """The little-endian dtype an array of ``dtype`` travels as."""
-    return np.dtype(dtype).newbyteorder("<")
+def _wire_array(spec: ArraySpec) -> _WireArray:
+    dtype = np.dtype(spec.dtype).newbyteorder("<")
+    return _WireArray(dtype, (dtype.str, dtype.name) if dtype.itemsize == 1 else (dtype.str,),
+                      spec.finite and dtype.kind in "fc", ARRAY_CHECKS[spec.check].check if spec.check else None)
 
 
-def _check_array(raw: dict, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
-    expected = _wire_dtype(spec.dtype)
-    if raw["dtype"] != expected.str and not (expected.itemsize == 1 and raw["dtype"] == expected.name):
-        _fail(path, f"expected dtype {expected.str}, got {_describe(raw['dtype'])}")
-    shape = raw["shape"]
+def _check_array(dtype: Any, shape: list[Any], data: memoryview, spec: ArraySpec, dims: dict[str, int],
+                 path: str) -> np.ndarray:
+    wire = _wire_array(spec)
+    expected = wire.dtype
+    if dtype not in wire.names:
+        _fail(path, f"expected dtype {expected.str}, got {_describe(dtype)}")
+    count = 1
     for i, (size, want) in enumerate(zip(shape, spec.shape, strict=True)):
         if type(size) is not int or not 0 <= size <= MAX_ARRAY_DIM:
             _fail(path, f"dim {i} must be an int in [0, {MAX_ARRAY_DIM}], got {_describe(size)}")
-        if isinstance(want, int) and size != want:
+        if type(want) is int and size != want:
             _fail(path, f"dim {i} must be {want}, got {size} (shape {shape})")
-        if isinstance(want, str) and dims.setdefault(want, size) != size:
+        if type(want) is str and dims.setdefault(want, size) != size:
             _fail(path, f"dim {i} ({want}) is {size} but {want} = {dims[want]} elsewhere")
-    count = math.prod(shape)
+        count *= size
     if count > MAX_ARRAY_ELEMENTS:
         _fail(path, f"{count} elements exceed the cap of {MAX_ARRAY_ELEMENTS}")
-    data = raw["data"]
     if len(data) != count * expected.itemsize:
         _fail(path, f"shape {shape} of {expected.str} needs {count * expected.itemsize} bytes, "
                     f"got {len(data)}")
     array = np.frombuffer(data, dtype=expected).reshape(shape)
-    if spec.finite and expected.kind in "fc" and count and not np.isfinite(array).all():
+    if wire.check_finite and count and not np.isfinite(array).all():
         _fail(path, "contains NaN or infinity")
-    problem = ARRAY_CHECKS[spec.check].check(array) if spec.check else None
+    problem = wire.check(array) if wire.check else None
     if problem:
         _fail(path, problem)
-    if expected.byteorder == "<" and sys.byteorder == "big":  # pragma: no cover - big-endian hosts
+    if sys.byteorder == "big" and expected.itemsize > 1:  # pragma: no cover - big-endian hosts
         array = array.astype(expected.newbyteorder("="))
     return array
 
@@ -579,6 +635,9 @@ ARRAY_KEYS = ("dtype", "shape", "data")
 
 
 def _read_array(reader: _Reader, spec: ArraySpec, dims: dict[str, int], path: str) -> np.ndarray:
+    canonical = reader.canonical_array(len(spec.shape))
+    if canonical is not None:
+        return _check_array(*canonical, spec, dims, path)
     what = "an array map with keys dtype, shape, data"
     if reader.map_header(path, len(ARRAY_KEYS), what) != len(ARRAY_KEYS):
         _fail(path, f"expected {what}")
@@ -597,7 +656,7 @@ def _read_array(reader: _Reader, spec: ArraySpec, dims: dict[str, int], path: st
             raw[key] = reader.binary(f"{path}.data")
         else:
             raw[key] = reader.scalar(f"{path}.{key}")
-    return _check_array(raw, spec, dims, path)
+    return _check_array(raw["dtype"], raw["shape"], raw["data"], spec, dims, path)
 
 
 def _decode_scalar(raw: Any, kind: type, bounds: ScalarSpec | None, path: str) -> Any:
@@ -690,6 +749,11 @@ def _fields_by_name(cls: type) -> dict[str, tuple[Any, Any, bool]]:
     return {name: (hint, meta, required) for name, hint, meta, required in _plan(cls) if name != "header"}
 
 
+@functools.cache
+def _required(cls: type) -> frozenset[str]:
+    return frozenset(name for name, (_, _, required) in _fields_by_name(cls).items() if required)
+
+
 def _read_record(reader: _Reader, cls: type, path: str, header: dict[str, Any] | None = None) -> Any:
     """A record's (or, with ``header``, a message's) map: every key known, every required one there."""
     fields = _fields_by_name(cls)
@@ -700,18 +764,17 @@ def _read_record(reader: _Reader, cls: type, path: str, header: dict[str, Any] |
         name = reader.key(path)
         if name in values or (header is not None and name in header):
             _fail(f"{path}.{name}", "appears twice")
-        if header is not None and name in HEADER_KEYS:
+        if name in fields:
+            hint, meta, _ = fields[name]
+            values[name] = _read_typed(reader, hint, meta, f"{path}.{name}", dims)
+        elif header is not None and name in HEADER_KEYS:
             header[name] = _read_header_value(reader, name)
             if name == "version" and (type(header[name]) is not int or header[name] != cls.VERSION):
                 _fail("version", f"{cls.__name__} v{cls.VERSION} expected, got {_describe(header[name])}")
-            continue
-        if name not in fields:
+        else:
             _fail(path, f"unknown key {_describe(name)}")
-        hint, meta, _ = fields[name]
-        values[name] = _read_typed(reader, hint, meta, f"{path}.{name}", dims)
-    for name, (_, _, required) in fields.items():
-        if required and name not in values:
-            _fail(f"{path}.{name}", "missing")
+    if not _required(cls) <= values.keys():
+        _fail(f"{path}.{min(_required(cls) - values.keys())}", "missing")
     for dim, name in getattr(cls, "SIZE_FIELDS", {}).items():
         if dim in dims and name in values and dims[dim] != values[name]:
             _fail(f"{path}.{name}", f"is {values[name]} but the arrays' {dim} is {dims[dim]}")

@@ -436,6 +436,25 @@ def test_a_frames_arrays_view_the_payload_and_a_bin_is_bounded_by_it():
         decode(lying, m.RGBDFrame)
 
 
+def test_an_array_map_written_in_another_order_reads_as_the_encoders():
+    """The encoder's own array layout (dtype, shape, data) is read in one step; any other order
+    of the three keys, as another language's encoder may write them, reads the same, item by item."""
+    frame = m.RGBDFrame(width=300, height=2, color=np.arange(1800, dtype=np.uint8).reshape(2, 300, 3),
+                        depth=np.arange(600, dtype=np.uint16).reshape(2, 300))  # a dim past a fixint
+    raw = _raw(frame.stamped("r", "s", 1))
+    reordered = {key: dict(reversed(list(value.items()))) if isinstance(value, dict) else value
+                 for key, value in raw.items()}
+    assert list(reordered["depth"]) == ["data", "shape", "dtype"]
+    for payload in (encode(frame.stamped("r", "s", 1)), msgpack.packb(reordered, use_bin_type=True)):
+        back = decode(payload, m.RGBDFrame)
+        np.testing.assert_array_equal(back.depth, frame.depth)
+        np.testing.assert_array_equal(back.color, frame.color)
+        np.testing.assert_array_equal(back.K, frame.K)
+    cut = msgpack.packb(reordered, use_bin_type=True)[:-10]
+    with pytest.raises(MessageError, match="ends early"):
+        decode(cut, m.RGBDFrame)
+
+
 @pytest.mark.parametrize("value", [0, 127, 128, 255, 256, 2**16, 2**31 - 1])
 def test_every_msgpack_width_of_a_scalar_reads_as_msgpack_reads_it(value):
     """The decoder reads small ints, nil, bools, short strs and float64s itself and leaves every
