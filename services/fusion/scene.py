@@ -91,8 +91,8 @@ def frame_identity(frame: RGBDFrame) -> bytes:
     identity of the first (capture sends the frames as they were captured; a mask added since and
     the map estimate, which a later correction changes, do not count)."""
     pose = frame.T_world_cam if frame.T_odom_cam is None else frame.T_odom_cam
-    digest = hashlib.blake2b(np.ascontiguousarray(pose, dtype=np.float64).tobytes(), digest_size=16)
-    digest.update(np.ascontiguousarray(frame.depth).tobytes())
+    digest = hashlib.blake2b(np.ascontiguousarray(pose, dtype=np.float64), digest_size=16)
+    digest.update(np.ascontiguousarray(frame.depth))  # hashed in place (its buffer), not copied
     return digest.digest()
 
 
@@ -117,6 +117,9 @@ class SceneFusion:
         view, each with whether it had masks (objects) when it was."""
         self.last_view_frames: dict[bytes, bool] = {}
         """The same for the frames integrated in the last finished view."""
+        self._last_identity: tuple[RGBDFrame, bytes] | None = None
+        """The last frame asked about and its identity: :meth:`holds` and then :meth:`integrate`
+        ask about the same frame, and the digest reads its whole depth image."""
 
     @property
     def iteration(self) -> int:
@@ -129,16 +132,21 @@ class SceneFusion:
         did, or all, before their answer or the rest were lost) are in the memory already. A copy
         that went in without masks (no segmentation worker answered) does not hold a copy that has
         them: that one still brings the frame's objects."""
-        identity = frame_identity(frame)
+        identity = self._identity(frame)
         held = self.view_frames.get(identity, self.last_view_frames.get(identity))
         return held is not None and (held or frame.instance_mask is None)
+
+    def _identity(self, frame: RGBDFrame) -> bytes:
+        if self._last_identity is None or self._last_identity[0] is not frame:
+            self._last_identity = (frame, frame_identity(frame))
+        return self._last_identity[1]
 
     def integrate(self, frame: RGBDFrame) -> dict[int, int]:
         """Fuse one frame; returns frame label -> object id. Raises FrameRejected, changing nothing.
         It does not look for copies: a caller that may get frames twice asks :meth:`holds` first."""
         started = time.perf_counter()
         check_frame(frame, self.config.intake)
-        identity = frame_identity(frame)
+        identity = self._identity(frame)
         registration = self.localiser.register(frame)
         localised = time.perf_counter()
         frame = replace(frame, T_world_cam=registration.T_map_cam)
