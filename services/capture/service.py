@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -71,6 +72,11 @@ class CaptureConfig:
     frames_while_moving_m: float = 0.4
     """Also capture a frame every this many metres on the way (0 = only at the goal): fusion's
     localisation tracks odometry's drift through them (docs/localisation.md)."""
+    frames_while_turning_deg: float = 45.0
+    """Where a leg starts or the view ends with a turn in place larger than this, turn in steps
+    of at most this many degrees and capture a frame after each (0 = turn in one go): a frame
+    half a turn from the last sees little of what that one saw, and odometry's heading error
+    over the turn would enter the map with it (docs/localisation.md)."""
     checkpoint_dir: str | None = None
     """Where pose/odometry are checkpointed (None: $RECOMPOSE_CACHE/state or ~/.cache/recompose/state)."""
     sim: SimBackendConfig = field(default_factory=SimBackendConfig)
@@ -114,6 +120,16 @@ def resample_path(waypoints: np.ndarray, start: np.ndarray, step_m: float, trave
         chunks.append(np.vstack([inner, stop[None]]))
         previous = mark
     return chunks
+
+
+def turn_steps(from_yaw: float, to_yaw: float, step_deg: float) -> list[float]:
+    """The headings (rad) to stop at on the shorter way round from ``from_yaw`` to ``to_yaw``, at
+    most ``step_deg`` apart, ``to_yaw`` excluded (none for a turn within one step, or step 0)."""
+    turn = (to_yaw - from_yaw + np.pi) % (2 * np.pi) - np.pi
+    if step_deg <= 0 or abs(turn) <= np.radians(step_deg):
+        return []
+    count = int(np.ceil(abs(turn) / np.radians(step_deg)))
+    return [float(from_yaw + turn * k / count) for k in range(1, count)]
 
 
 def remaining_path(waypoints: np.ndarray, position: np.ndarray,
@@ -276,7 +292,13 @@ class CaptureService(Service):
             chunks = resample_path(path, start, self.config.frames_while_moving_m, travelled_m)
             for index, chunk in enumerate(chunks):
                 last = index == len(chunks) - 1
-                move = self._drive(goal, chunk, yaw if last else None)
+                move = self._turn_with_frames(goal, self._heading_to(chunk[0]), take, seqs)
+                if move.reached:
+                    move = self._drive(goal, chunk, yaw if last and not self.config.frames_while_turning_deg else None)
+                if move.reached and last and self.config.frames_while_turning_deg:
+                    move = self._turn_with_frames(goal, yaw, take, seqs)
+                    if move.reached:
+                        move = self._drive(goal, self._standing(), yaw)
                 if not move.reached:
                     reached, detail = False, move.detail
                     break
@@ -309,6 +331,34 @@ class CaptureService(Service):
         super().stop()
         if hasattr(self, "safety"):
             self.safety.gate.hold("shutting down")
+
+    def _standing(self) -> np.ndarray:
+        """Where the base stands (odometry frame), as the one waypoint of a turn in place (a Nav2
+        goal needs a position)."""
+        return np.array([[self.backend.pose.x, self.backend.pose.y]])
+
+    def _heading_to(self, point: np.ndarray) -> float | None:
+        """The heading from the base to ``point`` (odometry frame); None when it stands there."""
+        here = self.backend.pose
+        if np.hypot(point[0] - here.x, point[1] - here.y) < 0.05:
+            return None
+        return float(np.arctan2(point[1] - here.y, point[0] - here.x))
+
+    def _turn_with_frames(self, goal: NavGoal, heading: float | None, take: Callable[[], int],
+                          seqs: list[int]) -> Move:
+        """Turn in place toward ``heading`` in steps of ``frames_while_turning_deg``, capturing a
+        frame (its seq into ``seqs``) after each step short of it; the last step is the caller's
+        (the leg or the view that follows faces ``heading`` itself). None: no turn."""
+        move = Move(reached=True, pose=self.backend.pose)
+        if heading is None:
+            return move
+        for step in turn_steps(self.backend.pose.yaw, heading, self.config.frames_while_turning_deg):
+            move = self._drive(goal, self._standing(), step)
+            if not move.reached:
+                return move
+            seqs.append(take())
+            self._status(goal, "moving")
+        return move
 
     def _drive(self, goal: NavGoal, chunk: np.ndarray, yaw: float | None) -> Move:
         """One leg of ``goal``'s path, through the safety gate: wait while motion is held (saying

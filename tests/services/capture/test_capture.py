@@ -15,7 +15,7 @@ from common.messages import NavGoal, NavStatus, RGBDFrame, RobotPose, ViewDone
 from common.transport import Bus, Publisher, open_session
 from services.app.launcher import ServiceSpec, Stack
 from services.capture.backends import SimBackend, SimBackendConfig
-from services.capture.service import resample_path
+from services.capture.service import resample_path, turn_steps
 
 
 def test_resample_path_splits_by_distance():
@@ -23,6 +23,14 @@ def test_resample_path_splits_by_distance():
     ends = np.array([c[-1] for c in chunks])
     np.testing.assert_allclose(ends, [[1, 0], [2, 0], [2, 1]], atol=1e-9)
     assert resample_path(np.array([[1.0, 0.0]]), np.zeros(2), 0.0)[0].shape == (1, 2)
+
+
+def test_turn_steps_go_the_shorter_way_round_in_equal_steps():
+    np.testing.assert_allclose(turn_steps(0.0, np.radians(100), 45.0), np.radians([100 / 3, 200 / 3]))
+    # from 170° to -170° is 20° to the left, within a step; -170° to 100° is 90° to the right
+    assert turn_steps(np.radians(170), np.radians(-170), 45.0) == []
+    np.testing.assert_allclose(turn_steps(np.radians(-170), np.radians(100), 45.0), [np.radians(-215)])
+    assert turn_steps(0.0, np.radians(180), 0.0) == [] and turn_steps(0.0, np.radians(45), 45.0) == []
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +83,7 @@ def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, 
     spec, path = small_room
     # perfect odometry: the moves below are checked to the millimetre and millisecond
     services = {"capture": {"frames_per_view": 2, "checkpoint_dir": str(tmp_path), "frames_while_moving_m": 0.0,
+                            "frames_while_turning_deg": 0.0,
                             "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast",
                                     "odometry": {"model": "perfect"}}}}
     deployment = DeploymentConfig(robot="r1", scan="s1", services=services)
@@ -120,6 +129,34 @@ def test_goals_over_zenoh_give_frames_and_a_view_done(small_room, tiny_catalog, 
         goals.put(NavGoal(iteration=0))  # an older goal: ignored
         assert bus.inbox.get(timeout=1.5) is None
         bus.close()
+
+
+def test_a_turn_in_place_is_taken_in_steps_with_a_frame_after_each(small_room, tiny_catalog, tmp_path):
+    """A view that ends with a 150° turn: frames at 37.5°, 75° and 112.5° on the way round (steps
+    of at most 45°, so each frame overlaps the one before), then the view's own."""
+    spec, path = small_room
+    services = {"capture": {"checkpoint_dir": str(tmp_path), "frames_while_moving_m": 0.0,
+                            "sim": {"scene": str(path), "catalog": str(tiny_catalog.root), "renderer": "raycast",
+                                    "odometry": {"model": "perfect"}}}}
+    with Stack(DeploymentConfig(robot="r1", scan="s1", services=services), [ServiceSpec("capture")],
+               restart=False) as stack:
+        session, bus = _watch_capture(stack)
+        goals = Publisher(session, keys.topic("r1", keys.NAV_GOAL), "r1", "s1")
+        goals.put(NavGoal(iteration=0, reason="initial"))
+        _collect(bus, 0)
+        start = spec.robot_start
+        target = np.array([start.x + 0.3 * np.cos(start.yaw), start.y + 0.3 * np.sin(start.yaw)])
+        goals.put(NavGoal(iteration=1, target=RobotPose(float(target[0]), float(target[1]), start.yaw + np.radians(150)),
+                          path=target[None], reason="test"))
+        frames, statuses, views = _collect(bus, 1)
+        view = [v for v in views if v.iteration == 1][0]
+        taken = sorted((f for f in frames if view.first_seq <= f.header.seq <= view.last_seq), key=lambda f: f.header.seq)
+        headings = [np.degrees(np.arctan2(f.T_world_cam[1, 2], f.T_world_cam[0, 2]) - start.yaw) for f in taken]
+        np.testing.assert_allclose((np.array(headings) + 180) % 360 - 180, [37.5, 75.0, 112.5, 150.0], atol=1e-6)
+        assert [s.state for s in statuses if s.iteration == 1][-1] == "reached"
+        assert all(np.hypot(f.T_world_cam[0, 3] - target[0], f.T_world_cam[1, 3] - target[1]) < 0.2 for f in taken)
+        bus.close()
+        session.close()
 
 
 def test_an_unreadable_checkpoint_is_set_aside_and_capture_starts_clean(small_room, tiny_catalog, tmp_path):
