@@ -153,6 +153,9 @@ def test_each_recomposition_replaces_the_markers_of_the_last(start, heard, tiny_
     second = markers_of(markers_heard.wait(2)[1])
     assert [(m.ns, m.id, m.action) for m in second[:3]] == [("", 0, DELETEALL), ("table", 7, 0), ("labels", 7, 0)]
     assert "chair" not in {m.ns for m in second}  # the DELETEALL took it off RViz
+    deadline = time.monotonic() + 2.0  # counted once its put returned, which may be after it was heard
+    while results.counters()["markers_published"] < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert results.counters()["markers_published"] == 2
 
 
@@ -201,8 +204,8 @@ def test_other_scans_are_ignored_and_garbage_is_counted_not_fatal(start, heard, 
     counters = results.counters()
     assert (counters["received"], counters["rejected"], counters["ignored"]) == (5, 2, 2)
     np.testing.assert_array_equal(results.T_map_odom, np.eye(4))  # the other scan's correction was not taken
-    time.sleep(0.2)
-    assert len(markers_heard.payloads) == 1 and counters["markers_published"] == 1
+    time.sleep(0.2)  # nothing more comes, and the one sent is counted (once its put returned)
+    assert len(markers_heard.payloads) == 1 and results.counters()["markers_published"] == 1
 
 
 def test_markers_are_sent_again_for_a_late_rviz(start, heard):
