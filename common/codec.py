@@ -363,7 +363,7 @@ _FIXED_SIZE = {0xC0: 1, 0xC2: 1, 0xC3: 1, 0xCA: 5, 0xCB: 9, 0xCC: 2, 0xCD: 3, 0x
 """Wire size of each scalar whose size its first byte fixes (nil, bools, floats, ints)."""
 _CONSTANTS = {0xC0: None, 0xC2: False, 0xC3: True}
 """The one-byte scalars: nil, false, true."""
-_UINT_WIDTH = {**{first: 0 for first in range(0x80)}, 0xCC: 1, 0xCD: 2, 0xCE: 4}
+_UINT_WIDTH = {**{first: 0 for first in range(0x80)}, **{first: _FIXED_SIZE[first] - 1 for first in (0xCC, 0xCD, 0xCE)}}
 """Bytes after its first byte of each unsigned int form no larger than a uint32 (0: a positive fixint)."""
 _COUNT_BYTES = {0xDC: 2, 0xDD: 4, 0xDE: 2, 0xDF: 4}
 """The width of an array 16/32 or map 16/32 header's count after its first byte."""
